@@ -1,0 +1,38 @@
+// The one place where drwkv's operator schemas are defined and bound to their CPU kernels.
+// Autograd and fake (meta) kernels are registered from Python in drwkv/ops.py.
+#include <Python.h>
+#include <torch/library.h>
+
+#include "wkv.h"
+
+extern "C" {
+// `import drwkv._C` loads this shared library, which runs the TORCH_LIBRARY registrations below.
+PyObject* PyInit__C(void) {
+  static struct PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_C", nullptr, -1, nullptr};
+  return PyModule_Create(&module_def);
+}
+}
+
+TORCH_LIBRARY(drwkv, m) {
+  m.def("wkv4_forward(Tensor k, Tensor v, Tensor w, Tensor u, Tensor state) -> (Tensor, Tensor)");
+  m.def(
+      "wkv4_backward(Tensor k, Tensor v, Tensor w, Tensor u, Tensor state, Tensor grad_y, Tensor grad_state)"
+      " -> (Tensor, Tensor, Tensor, Tensor, Tensor)");
+  m.def("wkv5_forward(Tensor r, Tensor k, Tensor v, Tensor w, Tensor u, Tensor state) -> (Tensor, Tensor)");
+  m.def(
+      "wkv5_backward(Tensor r, Tensor k, Tensor v, Tensor w, Tensor u, Tensor state, Tensor grad_y,"
+      " Tensor grad_state) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor)");
+  m.def("wkv6_forward(Tensor r, Tensor k, Tensor v, Tensor w, Tensor u, Tensor state) -> (Tensor, Tensor)");
+  m.def(
+      "wkv6_backward(Tensor r, Tensor k, Tensor v, Tensor w, Tensor u, Tensor state, Tensor grad_y,"
+      " Tensor grad_state) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor)");
+}
+
+TORCH_LIBRARY_IMPL(drwkv, CPU, m) {
+  m.impl("wkv4_forward", &drwkv::wkv4_forward);
+  m.impl("wkv4_backward", &drwkv::wkv4_backward);
+  m.impl("wkv5_forward", &drwkv::wkv5_forward);
+  m.impl("wkv5_backward", &drwkv::wkv5_backward);
+  m.impl("wkv6_forward", &drwkv::wkv6_forward);
+  m.impl("wkv6_backward", &drwkv::wkv6_backward);
+}

@@ -1,0 +1,8 @@
+"""drwkv: Decision-RWKV on CPUs.
+
+``import drwkv`` loads the C++ WKV kernels (``drwkv.ops``) and registers the D'Claw gymnasium
+environments (``drwkv/DClawTurnFixed-T0-v0`` ... ``drwkv/DClawTurnRandom-T9-v0``).
+"""
+from drwkv import ops  # noqa: F401  (fails with build instructions when the extension is missing)
+
+__version__ = "0.1.0"
