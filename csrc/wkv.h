@@ -1,7 +1,7 @@
 // Declarations of drwkv's CPU WKV kernels. The op schemas live in ops.cpp (one place);
 // each kernel family lives in its own file (wkv4.cpp, wkv6.cpp for v5 and v6).
 #pragma once
-#include <torch/torch.h>
+#include <ATen/ATen.h>
 #include <tuple>
 
 namespace drwkv {
