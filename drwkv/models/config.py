@@ -1,0 +1,75 @@
+"""The configuration of a decision model: one dataclass shared by every kind, saved with the weights."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+KINDS = ("dt", "drwkv4", "drwkv5", "drwkv6")
+WKV_IMPLS = ("ops", "reference")
+
+
+@dataclass
+class ModelConfig:
+    """Everything needed to rebuild a model. Defaults follow CORL's Decision Transformer.
+
+    Fields a kind does not use are ignored by it (``n_heads`` is DT's, ``head_size`` and the LoRA
+    ranks are RWKV's), so one config type serves all kinds and ``load_model`` needs no per-kind logic.
+    """
+
+    kind: str
+    state_dim: int
+    act_dim: int
+    embed_dim: int = 128
+    n_layers: int = 3
+    dropout: float = 0.1  # embedding, residual and (DT) attention dropout, as in CORL
+    max_ep_len: int = 1000  # rows of the timestep embedding; later timesteps use the last row
+    context_len: int = 20  # K, the number of steps a training sample holds (DT's default window)
+    max_action: float = 1.0  # the tanh head's output is scaled by this
+    # Decision Transformer
+    n_heads: int = 1
+    # Decision-RWKV
+    head_size: int = 64  # v5/v6: channels per WKV head, H = embed_dim // head_size
+    ffn_dim: int | None = None  # channel-mix hidden size; None = 4C (v4) or 3.5C rounded to 32 (v5, v6)
+    mix_lora_rank: int = 32  # v6: rank of the data-dependent token shift
+    decay_lora_rank: int = 64  # v6: rank of the data-dependent decay
+    wkv_impl: str = "ops"  # "ops" (C++ kernels) or "reference" (per-token PyTorch loops, slow)
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        for name in ("state_dim", "act_dim", "embed_dim", "n_layers", "max_ep_len", "context_len"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.wkv_impl not in WKV_IMPLS:
+            raise ValueError(f"wkv_impl must be one of {WKV_IMPLS}, got {self.wkv_impl!r}")
+        if self.kind == "dt" and self.embed_dim % self.n_heads:
+            raise ValueError(f"embed_dim ({self.embed_dim}) must be divisible by n_heads ({self.n_heads})")
+        if self.kind in ("drwkv5", "drwkv6") and self.embed_dim % self.head_size:
+            raise ValueError(
+                f"embed_dim ({self.embed_dim}) must be divisible by head_size ({self.head_size}) for {self.kind}"
+            )
+
+    @property
+    def n_wkv_heads(self) -> int:
+        return self.embed_dim // self.head_size
+
+    @property
+    def channel_mix_dim(self) -> int:
+        if self.ffn_dim is not None:
+            return self.ffn_dim
+        if self.kind == "drwkv4":
+            return 4 * self.embed_dim
+        return max(32, int(self.embed_dim * 3.5) // 32 * 32)  # RWKV-LM v5/v6: 3.5C rounded down to 32
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown model config keys: {sorted(unknown)}")
+        return cls(**d)

@@ -1,0 +1,176 @@
+"""The decision model: trajectory embedding -> backbone (DT or RWKV) -> action head.
+
+Two ways to run the same weights:
+
+- ``model(states, actions, returns_to_go, timesteps, padding_mask)``: the parallel (training) forward
+  over K steps, returning the action predicted at every state token, (B, K, act_dim).
+- Recurrent inference, one action at a time::
+
+      state = model.initial_state(batch_size)               # dt: window=K for the last K steps only
+      actions, state = model.step(state, rtg, obs, t)        # feeds R_t and s_t, predicts a_t
+      state = model.push_action(state, actions)              # feeds a_t
+
+  For Decision-RWKV the state has a fixed size; for DT it is a key/value cache (or a token window).
+  Stepping through an episode gives the actions of the parallel forward over it (tests/test_models.py).
+
+Padding convention: padded steps go on the RIGHT (real steps first), marked 0 in ``padding_mask``.
+All backbones are causal, so positions after the real ones cannot influence them; padded inputs are also
+replaced by zeros, so even NaN garbage there cannot leak in. Left padding is rejected: for a recurrent
+model it would change the state the real steps start from.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from drwkv.models.config import ModelConfig
+from drwkv.models.embedding import ActionHead, TrajectoryEmbedding
+from drwkv.models.rwkv import RWKVBackbone, StackedLinear
+from drwkv.models.transformer import TransformerBackbone
+
+CHECKPOINT_FORMAT = "drwkv.models/1"
+
+
+@dataclass
+class InferenceState:
+    """What ``step``/``push_action`` carry between calls.
+
+    ``backbone``: the RWKV per-layer states (fixed size) or DT's cache/window; ``timesteps``: the
+    timestep of the step whose action is pending (the action token needs its timestep embedding).
+    DT's cache is updated in place; always continue with the state a call returns.
+    """
+
+    backbone: Any
+    timesteps: torch.Tensor | None = None
+    awaiting_action: bool = False
+
+    def numel(self) -> int:
+        """Number of numbers held by the backbone state (fixed for RWKV, growing for a DT cache)."""
+        if isinstance(self.backbone, list):
+            return sum(t.numel() for layer in self.backbone for t in layer)
+        return self.backbone.numel()
+
+
+class DecisionModel(nn.Module):
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        self.embedding = TrajectoryEmbedding(c.state_dim, c.act_dim, c.embed_dim, c.max_ep_len, c.dropout)
+        self.backbone = TransformerBackbone(c) if c.kind == "dt" else RWKVBackbone(c)
+        self.head = ActionHead(c.embed_dim, c.act_dim, c.max_action)
+        self.apply(_init_weights)
+
+    # ------------------------------------------------------------------------------------------------
+    # Parallel forward (training, and recomputing a history)
+    # ------------------------------------------------------------------------------------------------
+    def forward(self, states, actions, returns_to_go, timesteps, padding_mask=None):
+        states, actions, returns_to_go, timesteps = self._check_sequence(states, actions, returns_to_go, timesteps)
+        if padding_mask is not None:
+            mask = self._check_padding(padding_mask, timesteps.shape)
+            states = torch.where(mask[..., None], states, 0.0)
+            actions = torch.where(mask[..., None], actions, 0.0)
+            returns_to_go = torch.where(mask[..., None], returns_to_go, 0.0)
+            timesteps = torch.where(mask, timesteps, 0)
+        tokens = self.embedding(states, actions, returns_to_go, timesteps)
+        return self.head(self.backbone(tokens)[:, 1::3])
+
+    # ------------------------------------------------------------------------------------------------
+    # Recurrent inference
+    # ------------------------------------------------------------------------------------------------
+    def initial_state(self, batch_size: int, window: int | None = None) -> InferenceState:
+        """The empty history. ``window`` (dt only): keep the last ``window`` steps (e.g. the training
+        context K) and re-run the transformer over them each step; None keeps a cache of everything."""
+        p = next(self.parameters())
+        return InferenceState(self.backbone.initial_state(batch_size, p.dtype, p.device, window))
+
+    @torch.inference_mode()
+    def step(self, state: InferenceState, returns_to_go, states, timesteps):
+        """Feeds R_t and s_t; returns (a_t (B, act_dim), state). Inputs (B,), (B, state_dim), (B,)."""
+        if state.awaiting_action:
+            raise RuntimeError("step: the previous step's action has not been pushed (call push_action first)")
+        B, S = states.shape if states.dim() == 2 else (None, None)
+        if S != self.config.state_dim:
+            raise ValueError(f"step: states must be (B, {self.config.state_dim}), got {tuple(states.shape)}")
+        if returns_to_go.shape not in ((B,), (B, 1)) or timesteps.shape != (B,):
+            raise ValueError(
+                f"step: returns_to_go and timesteps must be (B,) with B={B}, got "
+                f"{tuple(returns_to_go.shape)} and {tuple(timesteps.shape)}"
+            )
+        _check_timesteps(timesteps)
+        tokens = self.embedding.return_and_state(returns_to_go.view(B, 1), states, timesteps)
+        out, backbone = self.backbone.step(tokens, state.backbone)
+        return self.head(out[:, -1]), InferenceState(backbone, timesteps, awaiting_action=True)
+
+    @torch.inference_mode()
+    def push_action(self, state: InferenceState, actions) -> InferenceState:
+        """Feeds a_t (B, act_dim), the action actually taken at the last ``step``."""
+        if not state.awaiting_action:
+            raise RuntimeError("push_action: no step is waiting for its action (call step first)")
+        if actions.shape != (state.timesteps.shape[0], self.config.act_dim):
+            raise ValueError(
+                f"push_action: actions must be (B, {self.config.act_dim}) with B={state.timesteps.shape[0]}, "
+                f"got {tuple(actions.shape)}"
+            )
+        _, backbone = self.backbone.step(self.embedding.action(actions, state.timesteps), state.backbone,
+                                         need_output=False)
+        return InferenceState(backbone)
+
+    # ------------------------------------------------------------------------------------------------
+    # Checkpoints
+    # ------------------------------------------------------------------------------------------------
+    def save(self, path) -> None:
+        torch.save({"format": CHECKPOINT_FORMAT, "config": self.config.to_dict(),
+                    "state_dict": self.state_dict()}, path)
+
+    # ------------------------------------------------------------------------------------------------
+    # Input checks
+    # ------------------------------------------------------------------------------------------------
+    def _check_sequence(self, states, actions, returns_to_go, timesteps):
+        c = self.config
+        if states.dim() != 3 or states.shape[-1] != c.state_dim:
+            raise ValueError(f"states must be (B, K, {c.state_dim}), got {tuple(states.shape)}")
+        B, K, _ = states.shape
+        if actions.shape != (B, K, c.act_dim):
+            raise ValueError(f"actions must be (B, K, {c.act_dim}) = {(B, K, c.act_dim)}, got {tuple(actions.shape)}")
+        if returns_to_go.shape == (B, K):
+            returns_to_go = returns_to_go.unsqueeze(-1)
+        if returns_to_go.shape != (B, K, 1):
+            raise ValueError(f"returns_to_go must be (B, K) or (B, K, 1) = {(B, K)}, got {tuple(returns_to_go.shape)}")
+        if timesteps.shape != (B, K):
+            raise ValueError(f"timesteps must be (B, K) = {(B, K)}, got {tuple(timesteps.shape)}")
+        _check_timesteps(timesteps)
+        return states, actions, returns_to_go, timesteps
+
+    @staticmethod
+    def _check_padding(padding_mask, shape):
+        if padding_mask.shape != shape:
+            raise ValueError(f"padding_mask must be (B, K) = {tuple(shape)}, got {tuple(padding_mask.shape)}")
+        mask = padding_mask.bool()
+        if (mask[:, 1:] & ~mask[:, :-1]).any():
+            raise ValueError(
+                "padding_mask: padding must be on the right (real steps first, then padded ones); "
+                "left padding would change a recurrent model's state"
+            )
+        return mask
+
+
+def _check_timesteps(timesteps):
+    if timesteps.dtype not in (torch.int64, torch.int32):
+        raise TypeError(f"timesteps must be an integer tensor (int64), got {timesteps.dtype}")
+    if timesteps.numel() and int(timesteps.min()) < 0:
+        raise ValueError(f"timesteps must be >= 0, got minimum {int(timesteps.min())}")
+
+
+def _init_weights(module: nn.Module) -> None:
+    """GPT-style init (CORL's DT) for every Linear/Embedding; RWKV's own parameters (decays, mixes,
+    LoRA factors) keep the layer-dependent values their constructors gave them."""
+    if isinstance(module, nn.Linear):
+        nn.init.normal_(module.weight, std=0.02)
+        if module.bias is not None:
+            nn.init.zeros_(module.bias)
+    elif isinstance(module, (nn.Embedding, StackedLinear)):
+        nn.init.normal_(module.weight, std=0.02)

@@ -1,0 +1,275 @@
+"""Decision-RWKV backbones: RWKV v4, v5 and v6 blocks on the ``drwkv.ops`` WKV kernels.
+
+Per layer: ``x += TimeMix(LN1 x); x += ChannelMix(LN2 x)``. Every block is written once as a function of
+(tokens, recurrent state): the parallel training forward is that function from the zero state over the
+whole sequence, and recurrent inference is the same function over one or two new tokens, carrying the
+state. The state of a layer is ``(time-mix x_prev, wkv state, channel-mix x_prev)``: the token-shift
+inputs of the last token and the WKV accumulator, a fixed size whatever the length of the episode.
+
+Initialisation follows RWKV-LM and depends on the real layer index (the published Decision-RWKV code
+passed the action dimension as every layer's index, so all its layers started identical):
+``ratio_0_to_1 = layer / (L - 1)``, ``ratio_1_to_almost0 = 1 - layer / L``; decay speeds spread across
+channels, faster in deeper layers; token-shift mixes ramp across channels with the ratios as exponents.
+
+Mixes are stored as lerp weights towards the *current* token (``lerp(x_prev, x, mix)``) for every
+version; RWKV-LM v6 stores ``maa = 1 - mix`` instead, which is the same function.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from drwkv import ops, reference
+
+
+def layer_ratios(layer: int, n_layers: int) -> tuple[float, float]:
+    ratio_0_to_1 = layer / (n_layers - 1) if n_layers > 1 else 0.0
+    ratio_1_to_almost0 = 1.0 - layer / n_layers
+    return ratio_0_to_1, ratio_1_to_almost0
+
+
+def channel_ramp(channels: int) -> torch.Tensor:
+    """0, 1/C, ..., (C-1)/C: RWKV-LM's per-channel position used to spread mixes."""
+    return torch.arange(channels, dtype=torch.float32) / channels
+
+
+def decay_speeds(channels: int, ratio_0_to_1: float, low: float, span: float) -> torch.Tensor:
+    """Raw decays from ``low`` (slow) to ``low + span`` (fast) across channels; deeper layers are faster."""
+    position = torch.arange(channels, dtype=torch.float32) / max(channels - 1, 1)
+    return low + span * position ** (0.7 + 1.3 * ratio_0_to_1)
+
+
+def zigzag(channels: int) -> torch.Tensor:
+    """0, 1, -1, 0, 1, -1, ...: RWKV-LM's per-channel perturbation of the bonus u."""
+    return torch.tensor([(i + 1) % 3 - 1 for i in range(channels)], dtype=torch.float32)
+
+
+def token_shift(x: torch.Tensor, prev: torch.Tensor | None) -> torch.Tensor:
+    """The previous token's input at every position: (B,T,C); ``prev`` (B,C) precedes x[:, 0]."""
+    if prev is None:
+        return F.pad(x, (0, 0, 1, -1))
+    if x.shape[1] == 1:
+        return prev.unsqueeze(1)
+    return torch.cat([prev.unsqueeze(1), x[:, :-1]], dim=1)
+
+
+class StackedLinear(nn.Module):
+    """n bias-free Linear maps applied to n different inputs in one batched matmul: (n,M,in) -> (n,M,out).
+
+    RWKV computes r, k, v (and g) from differently token-shifted inputs; one bmm instead of n Linear
+    calls matters in the one-token step, where per-op overhead dominates.
+    """
+
+    def __init__(self, n: int, in_dim: int, out_dim: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim))
+        nn.init.normal_(self.weight, std=0.02)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.bmm(x, self.weight)
+
+
+def wkv_function(version: int, impl: str):
+    return getattr(ops if impl == "ops" else reference, f"wkv{version}")
+
+
+# ----------------------------------------------------------------------------------------------------
+# Channel mix (v4, v5 and v6 compute the same function; v4 uses hidden 4C, v5/v6 3.5C)
+# ----------------------------------------------------------------------------------------------------
+class ChannelMix(nn.Module):
+    def __init__(self, embed_dim: int, hidden: int, layer: int, n_layers: int):
+        super().__init__()
+        _, ratio_1_to_almost0 = layer_ratios(layer, n_layers)
+        ramp = channel_ramp(embed_dim) ** ratio_1_to_almost0
+        self.mix = nn.Parameter(torch.stack([ramp, ramp]).view(2, 1, embed_dim))  # for k, r
+        self.key = nn.Linear(embed_dim, hidden, bias=False)
+        self.value = nn.Linear(hidden, embed_dim, bias=False)
+        self.receptance = nn.Linear(embed_dim, embed_dim, bias=False)
+
+    def forward(self, x, prev):
+        B, T, C = x.shape
+        xk, xr = torch.lerp(token_shift(x, prev).view(1, B * T, C), x.view(1, B * T, C), self.mix)
+        out = torch.sigmoid(self.receptance(xr)) * self.value(torch.relu(self.key(xk)).square())
+        return out.view(B, T, C), x[:, -1]
+
+
+# ----------------------------------------------------------------------------------------------------
+# Time mix v4: channel-wise WKV
+# ----------------------------------------------------------------------------------------------------
+class TimeMix4(nn.Module):
+    def __init__(self, config, layer: int):
+        super().__init__()
+        C = config.embed_dim
+        ratio_0_to_1, ratio_1_to_almost0 = layer_ratios(layer, config.n_layers)
+        ramp = channel_ramp(C)
+        mix_k = ramp**ratio_1_to_almost0
+        mix_v = ramp**ratio_1_to_almost0 + 0.3 * ratio_0_to_1
+        mix_r = ramp ** (0.5 * ratio_1_to_almost0)
+        self.mix = nn.Parameter(torch.stack([mix_k, mix_v, mix_r]).view(3, 1, C))
+        self.time_decay = nn.Parameter(decay_speeds(C, ratio_0_to_1, low=-5.0, span=8.0))
+        self.time_first = nn.Parameter(torch.full((C,), math.log(0.3)) + 0.5 * zigzag(C))
+        self.kvr = StackedLinear(3, C, C)
+        self.output = nn.Linear(C, C, bias=False)
+        self.wkv = wkv_function(4, config.wkv_impl)
+
+    def forward(self, x, prev, wkv_state):
+        B, T, C = x.shape
+        xs = torch.lerp(token_shift(x, prev).view(1, B * T, C), x.view(1, B * T, C), self.mix)
+        k, v, r = self.kvr(xs).view(3, B, T, C).unbind(0)
+        y, wkv_state = self.wkv(k, v, self.time_decay, self.time_first, wkv_state)
+        return self.output(torch.sigmoid(r) * y), x[:, -1], wkv_state
+
+
+# ----------------------------------------------------------------------------------------------------
+# Time mix v5 and v6: multi-head matrix-valued WKV, SiLU gate, GroupNorm over heads
+# ----------------------------------------------------------------------------------------------------
+class MatrixTimeMix(nn.Module):
+    """What v5 and v6 share: the bonus u, the r/k/v/g maps, GroupNorm and the gated output."""
+
+    version: int
+
+    def __init__(self, config, layer: int):
+        super().__init__()
+        C, N = config.embed_dim, config.head_size
+        self.n_heads, self.head_size = C // N, N
+        ratio_0_to_1, _ = layer_ratios(layer, config.n_layers)
+        position = torch.arange(C, dtype=torch.float32) / max(C - 1, 1)
+        u = ratio_0_to_1 * (1.0 - position) + 0.1 * zigzag(C)
+        self.time_first = nn.Parameter(u.view(self.n_heads, N))
+        self.rkvg = StackedLinear(4, C, C)
+        # RWKV-LM divides the WKV output by 8 before a GroupNorm with eps 1e-5: the same as eps 64e-5.
+        self.ln_x = nn.GroupNorm(self.n_heads, C, eps=64e-5)
+        self.output = nn.Linear(C, C, bias=False)
+        self.wkv = wkv_function(self.version, config.wkv_impl)
+
+    def mixed_inputs(self, x, shifted):
+        """Returns r, k, v, g (each (B*T, C)) and the decay argument for the op."""
+        raise NotImplementedError
+
+    def forward(self, x, prev, wkv_state):
+        B, T, C = x.shape
+        H, N = self.n_heads, self.head_size
+        r, k, v, g, w = self.mixed_inputs(x, token_shift(x, prev))
+        y, wkv_state = self.wkv(r.view(B, T, H, N), k.view(B, T, H, N), v.view(B, T, H, N), w,
+                                self.time_first, wkv_state)
+        y = self.ln_x(y.reshape(B * T, C)) * F.silu(g)
+        return self.output(y).view(B, T, C), x[:, -1], wkv_state
+
+
+class TimeMix5(MatrixTimeMix):
+    version = 5
+
+    def __init__(self, config, layer: int):
+        super().__init__(config, layer)
+        C = config.embed_dim
+        ratio_0_to_1, ratio_1_to_almost0 = layer_ratios(layer, config.n_layers)
+        ramp = channel_ramp(C)
+        mix_r = ramp ** (0.5 * ratio_1_to_almost0)
+        mix_k = ramp**ratio_1_to_almost0
+        mix_v = ramp**ratio_1_to_almost0 + 0.3 * ratio_0_to_1
+        mix_g = ramp ** (0.5 * ratio_1_to_almost0)
+        self.mix = nn.Parameter(torch.stack([mix_r, mix_k, mix_v, mix_g]).view(4, 1, C))
+        decay = decay_speeds(C, ratio_0_to_1, low=-6.0, span=5.0)
+        self.time_decay = nn.Parameter(decay.view(self.n_heads, self.head_size))
+
+    def mixed_inputs(self, x, shifted):
+        B, T, C = x.shape
+        xs = torch.lerp(shifted.view(1, B * T, C), x.view(1, B * T, C), self.mix)
+        r, k, v, g = self.rkvg(xs).unbind(0)
+        return r, k, v, g, self.time_decay
+
+
+class TimeMix6(MatrixTimeMix):
+    """v6: the token-shift mixes and the decay are data-dependent, through low-rank (LoRA-like) maps."""
+
+    version = 6
+
+    def __init__(self, config, layer: int):
+        super().__init__(config, layer)
+        C, R, D = config.embed_dim, config.mix_lora_rank, config.decay_lora_rank
+        ratio_0_to_1, ratio_1_to_almost0 = layer_ratios(layer, config.n_layers)
+        ramp = channel_ramp(C)
+        mix_x = ramp**ratio_1_to_almost0
+        mix_w = ramp**ratio_1_to_almost0
+        mix_r = ramp ** (0.5 * ratio_1_to_almost0)
+        mix_k = ramp**ratio_1_to_almost0
+        mix_v = ramp**ratio_1_to_almost0 + 0.3 * ratio_0_to_1
+        mix_g = ramp ** (0.5 * ratio_1_to_almost0)
+        self.mix_x = nn.Parameter(mix_x)
+        self.mix = nn.Parameter(torch.stack([mix_w, mix_r, mix_k, mix_v, mix_g]).view(5, 1, C))
+        # Zero first factor, small second (RWKV-LM): the model starts as v5-like static mixes/decays.
+        self.mix_w1 = nn.Parameter(torch.zeros(C, 5 * R))
+        self.mix_w2 = nn.Parameter(torch.empty(5, R, C).uniform_(-0.01, 0.01))
+        self.time_decay = nn.Parameter(decay_speeds(C, ratio_0_to_1, low=-6.0, span=5.0))
+        self.decay_w1 = nn.Parameter(torch.zeros(C, D))
+        self.decay_w2 = nn.Parameter(torch.empty(D, C).uniform_(-0.01, 0.01))
+
+    def mixed_inputs(self, x, shifted):
+        B, T, C = x.shape
+        x, shifted = x.view(B * T, C), shifted.view(B * T, C)
+        # Data-dependent lerp weights: mix + tanh(lerp(x_prev, x, mix_x) W1) W2, one rank-R branch each.
+        lora = torch.tanh(torch.lerp(shifted, x, self.mix_x) @ self.mix_w1)
+        lora = torch.bmm(lora.view(B * T, 5, -1).transpose(0, 1), self.mix_w2)  # (5, B*T, C)
+        xs = torch.lerp(shifted, x, self.mix - lora)  # mix - lora: RWKV-LM adds to maa = 1 - mix
+        xw = xs[0]
+        r, k, v, g = self.rkvg(xs[1:]).unbind(0)
+        w = self.time_decay + torch.tanh(xw @ self.decay_w1) @ self.decay_w2
+        return r, k, v, g, w.view(B, T, self.n_heads, self.head_size)
+
+
+TIME_MIXES = {"drwkv4": TimeMix4, "drwkv5": TimeMix5, "drwkv6": TimeMix6}
+
+
+# ----------------------------------------------------------------------------------------------------
+# Block and backbone
+# ----------------------------------------------------------------------------------------------------
+class RWKVBlock(nn.Module):
+    def __init__(self, config, layer: int):
+        super().__init__()
+        C = config.embed_dim
+        self.ln1 = nn.LayerNorm(C)
+        self.att = TIME_MIXES[config.kind](config, layer)
+        self.ln2 = nn.LayerNorm(C)
+        self.ffn = ChannelMix(C, config.channel_mix_dim, layer, config.n_layers)
+        self.drop = nn.Dropout(config.dropout)
+
+    def forward(self, x, state):
+        att_prev, wkv_state, ffn_prev = state if state is not None else (None, None, None)
+        out, att_prev, wkv_state = self.att(self.ln1(x), att_prev, wkv_state)
+        x = x + self.drop(out)
+        out, ffn_prev = self.ffn(self.ln2(x), ffn_prev)
+        return x + self.drop(out), (att_prev, wkv_state, ffn_prev)
+
+
+class RWKVBackbone(nn.Module):
+    def __init__(self, config):
+        super().__init__()
+        self.config = config
+        self.blocks = nn.ModuleList(RWKVBlock(config, layer) for layer in range(config.n_layers))
+
+    def forward(self, x):
+        return self.step(x, None)[0]
+
+    def initial_state(self, batch: int, dtype, device, window: int | None = None):
+        if window is not None:
+            raise ValueError("a Decision-RWKV state has a fixed size already; window applies to 'dt' only")
+        c = self.config
+        C = c.embed_dim
+        if c.kind == "drwkv4":
+            wkv = lambda: ops.wkv4_initial_state(batch, C, dtype, device)  # noqa: E731
+        else:
+            H, N = c.n_wkv_heads, c.head_size
+            wkv = lambda: torch.zeros(batch, H, N, N, dtype=dtype, device=device)  # noqa: E731
+        zeros = lambda: torch.zeros(batch, C, dtype=dtype, device=device)  # noqa: E731
+        return [(zeros(), wkv(), zeros()) for _ in range(c.n_layers)]
+
+    def step(self, x, state, need_output: bool = True):
+        """Feeds tokens x (B,T,C) from ``state`` (None = zero state); returns (outputs, new state)."""
+        new_state = []
+        for layer, block in enumerate(self.blocks):
+            x, layer_state = block(x, None if state is None else state[layer])
+            new_state.append(layer_state)
+        return x, new_state
