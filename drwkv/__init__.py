@@ -4,5 +4,8 @@
 environments (``drwkv/DClawTurnFixed-T0-v0`` ... ``drwkv/DClawTurnRandom-T9-v0``).
 """
 from drwkv import ops  # noqa: F401  (fails with build instructions when the extension is missing)
+from drwkv_envs.registration import register_envs as _register_envs
+
+_register_envs()  # gymnasium ids only: string entry points, mujoco is imported on first gym.make
 
 __version__ = "0.1.0"

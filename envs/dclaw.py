@@ -1,0 +1,181 @@
+"""DClawTurnEnv: turn one of ten valves to a target angle with the three-finger D'Claw (gymnasium API).
+
+A lean environment over the ``mujoco`` bindings (no mujoco-py, no gymnasium MujocoEnv): one
+``mj_step(..., nstep=40)`` per environment step, observations written from numpy views of ``MjData``.
+
+- observation (21, float32): 9 joint positions, 9 joint velocities, cos and sin of the valve angle, and
+  the signed angle error to the target wrapped to [-pi, pi).
+- action (9, float32) in [-1, 1]: joint targets mapped linearly onto the commanded joint ranges; each
+  step's change of target is bounded by the joint speed limit (pi rad/s) times the step (0.1 s).
+- 40 substeps of 2.5 ms per step (10 Hz); episodes are truncated after 40 steps, never terminated.
+- fixed task: start at 0, target pi; random task: start in +-pi/3, target pi +- pi/3.
+"""
+from __future__ import annotations
+
+import math
+
+from drwkv_envs.gl_backend import choose_headless_gl_backend
+
+choose_headless_gl_backend()  # before mujoco's first import, which fixes the GL backend
+
+import gymnasium as gym  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from gymnasium import spaces  # noqa: E402
+
+from drwkv_envs import model as claw  # noqa: E402
+from drwkv_envs import task  # noqa: E402
+
+SUBSTEPS = 40
+CONTROL_DT = SUBSTEPS * claw.TIMESTEP  # 0.1 s
+EPISODE_STEPS = 40
+JOINT_SPEED_LIMIT = math.pi  # rad/s
+FIXED_START, FIXED_TARGET = 0.0, math.pi
+RANDOM_RANGE = math.pi / 3
+NUM_JOINTS = 9
+OBS_DIM = 21
+
+
+class DClawTurnEnv(gym.Env):
+    """Turn valve ``valve`` (0..9); ``randomize`` selects the random start/target variant."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": round(1.0 / CONTROL_DT)}
+
+    def __init__(self, valve: int = 0, randomize: bool = False, render_mode: str | None = None,
+                 width: int = 480, height: int = 480, camera: str = "main",
+                 episode_steps: int = EPISODE_STEPS):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"DClawTurnEnv: render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not isinstance(episode_steps, int) or episode_steps < 1:
+            raise ValueError(f"DClawTurnEnv: episode_steps must be a positive int, got {episode_steps!r}")
+        self.valve = valve
+        self.randomize = bool(randomize)
+        self.render_mode = render_mode
+        self.episode_steps = episode_steps
+        self._width, self._height, self._camera = width, height, camera
+
+        self.model = mujoco.MjModel.from_xml_string(claw.build_mjcf(valve))  # validates `valve`
+        self.data = mujoco.MjData(self.model)
+        finger_joints = [self.model.joint(f"f{k}_j{j}").id for k in range(3) for j in range(3)]
+        if list(self.model.jnt_qposadr[finger_joints]) != list(range(NUM_JOINTS)):
+            raise RuntimeError("DClawTurnEnv: the model must list the finger joints first")
+        self._valve_qpos = int(self.model.jnt_qposadr[self.model.joint("valve_hinge").id])
+        self._target_site = self.model.site("target_mark").id
+        self._mark_radius = float(np.hypot(*self.model.site_pos[self._target_site][:2]))
+
+        # Views into MjData: reading them costs no copy (the finger joints come first, then the valve).
+        self._finger_qpos = self.data.qpos[:NUM_JOINTS]
+        self._finger_qvel = self.data.qvel[:NUM_JOINTS]
+
+        ranges = self.model.actuator_ctrlrange.copy()
+        self._ctrl_mid = ranges.mean(axis=1)
+        self._ctrl_half = (ranges[:, 1] - ranges[:, 0]) / 2.0
+        self._ctrl_low, self._ctrl_high = ranges[:, 0].copy(), ranges[:, 1].copy()
+        self._max_delta = JOINT_SPEED_LIMIT * CONTROL_DT
+        self.reset_pose = np.tile(np.asarray(claw.RESET_POSE), 3)
+        self._target_ctrl = self.reset_pose.copy()
+
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(NUM_JOINTS,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float32)
+
+        self.target_angle = FIXED_TARGET
+        self._steps = 0
+        self._renderer = None
+
+    # ----------------------------------------------------------------------------------------------
+    @property
+    def valve_angle(self) -> float:
+        return float(self.data.qpos[self._valve_qpos])
+
+    def _observation(self) -> np.ndarray:
+        angle = self.data.qpos[self._valve_qpos]
+        obs = np.empty(OBS_DIM, dtype=np.float32)
+        obs[:NUM_JOINTS] = self._finger_qpos
+        obs[NUM_JOINTS:2 * NUM_JOINTS] = self._finger_qvel
+        obs[18] = math.cos(angle)
+        obs[19] = math.sin(angle)
+        obs[20] = task.angle_error(self.target_angle, angle)
+        return obs
+
+    def _info(self) -> dict:
+        angle = self.valve_angle
+        error = task.angle_error(self.target_angle, angle)
+        info = task.reward_terms(self._finger_qpos, self._finger_qvel, self.reset_pose, error)
+        info["angle_error"] = error
+        info["valve_angle"] = angle
+        info["target_angle"] = self.target_angle
+        info["success"] = info["is_success"] = task.is_success(error)
+        return info
+
+    def _check_action(self, action) -> np.ndarray:
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"DClawTurnEnv: action must be 9 numbers, got {action!r}") from exc
+        if a.shape != (NUM_JOINTS,):
+            raise ValueError(f"DClawTurnEnv: action must have shape (9,), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"DClawTurnEnv: action must be finite, got {a.tolist()}")
+        return a
+
+    # ----------------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode. ``options`` may fix ``start_angle`` and/or ``target_angle`` (radians)."""
+        super().reset(seed=seed)
+        if self.randomize:
+            start = FIXED_START + self.np_random.uniform(-RANDOM_RANGE, RANDOM_RANGE)
+            target = FIXED_TARGET + self.np_random.uniform(-RANDOM_RANGE, RANDOM_RANGE)
+        else:
+            start, target = FIXED_START, FIXED_TARGET
+        if options:
+            unknown = set(options) - {"start_angle", "target_angle"}
+            if unknown:
+                raise ValueError(f"DClawTurnEnv.reset: unknown options {sorted(unknown)}")
+            start = float(options.get("start_angle", start))
+            target = float(options.get("target_angle", target))
+            if not (math.isfinite(start) and math.isfinite(target)):
+                raise ValueError(f"DClawTurnEnv.reset: angles must be finite, got {start}, {target}")
+        self.target_angle = float(target)
+
+        mujoco.mj_resetData(self.model, self.data)
+        self._finger_qpos[:] = self.reset_pose
+        self.data.qpos[self._valve_qpos] = start
+        self._target_ctrl[:] = self.reset_pose
+        self.data.ctrl[:] = self._target_ctrl
+        self.model.site_pos[self._target_site, 0] = -self._mark_radius * math.sin(self.target_angle)
+        self.model.site_pos[self._target_site, 1] = self._mark_radius * math.cos(self.target_angle)
+        mujoco.mj_forward(self.model, self.data)
+        self._steps = 0
+        return self._observation(), self._info()
+
+    def step(self, action):
+        a = self._check_action(action)
+        np.clip(a, -1.0, 1.0, out=a)
+        target = self._ctrl_mid + a * self._ctrl_half
+        # The speed bound limits how far the commanded position may move in one control step.
+        np.clip(target, self._target_ctrl - self._max_delta, self._target_ctrl + self._max_delta, out=target)
+        np.clip(target, self._ctrl_low, self._ctrl_high, out=self._target_ctrl)
+        self.data.ctrl[:] = self._target_ctrl
+        mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
+        self._steps += 1
+
+        info = self._info()
+        reward = (info["target_dist_cost"] + info["pose_diff_cost"] + info["joint_vel_cost"]
+                  + info["bonus_small"] + info["bonus_big"])
+        truncated = self._steps >= self.episode_steps
+        return self._observation(), float(reward), False, truncated, info
+
+    # ----------------------------------------------------------------------------------------------
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, height=self._height, width=self._width)
+        self._renderer.update_scene(self.data, camera=self._camera)
+        return self._renderer.render()
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
