@@ -1,0 +1,196 @@
+"""Reproducible dataset builds into a cache folder (``--cache-dir`` > ``$DRWKV_CACHE`` > ``~/.cache/drwkv``).
+
+    python -m drwkv.data dclaw                       # 10 valves x 100 episodes (fails if an expert is missing)
+    python -m drwkv.data dclaw --valves available    # every valve that has a committed expert
+    python -m drwkv.data dclaw --valves 0 3 --paper  # the paper's 10,000 episodes per valve
+    python -m drwkv.data locomotion hopper medium    # 100k steps; --paper: D4RL's sizes
+    python -m drwkv.data info FILE_OR_FOLDER         # summary of a D4RL .hdf5 or a Minari folder
+    python -m drwkv.data list                        # committed policies and cached datasets
+
+Builds are deterministic: same policy file + same seed + same size = the same arrays. Cached files are
+keyed by all three (the policy by a hash of its weights), so changing an expert rebuilds its data.
+Python: ``dclaw_dataset(valve)`` / ``locomotion_dataset(env, level)`` load from the cache or build.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from drwkv.datasets.builders import (
+    LOCOMOTION_LEVELS,
+    MissingPolicyError,
+    available_dclaw_valves,
+    available_policies,
+    build_dclaw,
+    build_locomotion,
+    load_policy,
+    medium_replay_snapshots,
+)
+from drwkv.datasets.cache import cache_dir
+from drwkv.datasets.d4rl import read_d4rl, write_d4rl
+from drwkv.datasets.minari import read_minari
+from drwkv.datasets.registry import DCLAW_VALVES, LOCOMOTION_IDS
+from drwkv.datasets.trajectories import TrajectoryDataset
+
+DEFAULT_DCLAW_EPISODES = 100
+PAPER_DCLAW_EPISODES = 10_000
+DEFAULT_LOCOMOTION_STEPS = 100_000
+# D4RL's sizes: medium 1M steps, medium-expert 2M; medium-replay = what the medium run's buffer held.
+PAPER_LOCOMOTION_STEPS = {"medium": 1_000_000, "medium-expert": 2_000_000}
+
+
+def _cached(path: Path, build, force: bool, progress: bool) -> TrajectoryDataset:
+    if path.is_file() and not force:
+        return read_d4rl(path)
+    started = time.perf_counter()
+    dataset = build()
+    seconds = time.perf_counter() - started
+    dataset = dataset.with_metadata(extra={**dataset.metadata.extra, "build_seconds": round(seconds, 2)})
+    write_d4rl(dataset, path)
+    if progress:
+        print(f"built {dataset.metadata.name}: {dataset.num_transitions} transitions, "
+              f"{dataset.num_episodes} episodes in {seconds:.1f} s -> {path}", flush=True)
+    return dataset
+
+
+def dclaw_dataset_path(valve: int, episodes: int, seed: int, cache: Path, policy_dir: Path | None = None) -> Path:
+    fingerprint = load_policy(f"dclaw-T{valve}", policy_dir, f"the dclaw-T{valve}-expert dataset").fingerprint
+    return cache / "datasets" / f"dclaw-T{valve}-expert-{episodes}ep-seed{seed}-{fingerprint[:12]}.hdf5"
+
+
+def dclaw_dataset(valve: int, episodes: int = DEFAULT_DCLAW_EPISODES, seed: int = 0,
+                  cache: str | Path | None = None, policy_dir: Path | None = None, force: bool = False,
+                  progress: bool = False, batch: int = 16) -> TrajectoryDataset:
+    """The ``dclaw-T{valve}-expert`` dataset: loaded from the cache, or built from the committed expert."""
+    path = dclaw_dataset_path(valve, episodes, seed, cache_dir(cache), policy_dir)
+    return _cached(path, lambda: build_dclaw(valve, episodes, seed, policy_dir, batch=batch, progress=progress),
+                   force, progress)
+
+
+def locomotion_steps(env: str, level: str, paper: bool, policy_dir: Path | None = None) -> int:
+    if not paper:
+        return DEFAULT_LOCOMOTION_STEPS * (2 if level == "medium-expert" else 1)
+    if level == "medium-replay":
+        return int(load_policy(f"{env}-medium", policy_dir).report["train_steps"])
+    return PAPER_LOCOMOTION_STEPS[level]
+
+
+def locomotion_dataset(env: str, level: str, steps: int | None = None, seed: int = 0,
+                       cache: str | Path | None = None, policy_dir: Path | None = None, force: bool = False,
+                       progress: bool = False, batch: int = 16) -> TrajectoryDataset:
+    steps = steps or locomotion_steps(env, level, paper=False, policy_dir=policy_dir)
+    names = {"medium": [f"{env}-medium"], "medium-expert": [f"{env}-medium", f"{env}-expert"],
+             "medium-replay": None}[level]
+    names = names or medium_replay_snapshots(env, policy_dir)
+    fingerprint = "".join(load_policy(n, policy_dir, f"{env}-{level}").fingerprint[:6] for n in names)[:12]
+    path = cache_dir(cache) / "datasets" / f"{env}-{level}-{steps}steps-seed{seed}-{fingerprint}.hdf5"
+    return _cached(path, lambda: build_locomotion(env, level, steps, seed, policy_dir, batch=batch,
+                                                  progress=progress), force, progress)
+
+
+def _row(dataset: TrajectoryDataset) -> str:
+    s = dataset.summary()
+    seconds = dataset.metadata.extra.get("build_seconds")
+    return (f"| {s['name']} | {s['transitions']:,} | {s['episodes']:,} | {s['return_mean']:.1f} | "
+            f"{s['return_max']:.1f} | {'' if seconds is None else f'{seconds:.1f} s'} |")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m drwkv.data", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--cache-dir", help="cache root (default $DRWKV_CACHE or ~/.cache/drwkv)")
+    parser.add_argument("--policy-dir", type=Path, help="behaviour policies (default: the committed ones)")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("dclaw", help="D'Claw expert datasets from the committed experts")
+    d.add_argument("--valves", nargs="+", default=["all"],
+                   help="valve numbers 0-9, 'all' (default; fails if an expert is missing) or 'available'")
+    size = d.add_mutually_exclusive_group()
+    size.add_argument("--episodes", type=int, default=DEFAULT_DCLAW_EPISODES, help="episodes per valve")
+    size.add_argument("--paper", action="store_true", help=f"{PAPER_DCLAW_EPISODES:,} episodes per valve")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--force", action="store_true", help="rebuild even if cached")
+    d.add_argument("--batch", type=int, default=16, help="environments stepped side by side")
+
+    m = sub.add_parser("locomotion", help="D4RL-style Hopper / HalfCheetah / Walker2d datasets (gymnasium v5)")
+    m.add_argument("env", choices=sorted(LOCOMOTION_IDS))
+    m.add_argument("level", choices=LOCOMOTION_LEVELS)
+    msize = m.add_mutually_exclusive_group()
+    msize.add_argument("--steps", type=int, help=f"transitions (default {DEFAULT_LOCOMOTION_STEPS:,}, x2 for medium-expert)")
+    msize.add_argument("--paper", action="store_true", help="D4RL's sizes")
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--force", action="store_true")
+    m.add_argument("--batch", type=int, default=16)
+
+    i = sub.add_parser("info", help="validate and summarise a D4RL .hdf5 file or a Minari folder")
+    i.add_argument("path")
+    sub.add_parser("list", help="committed policies and cached datasets")
+    return parser
+
+
+def _valves(requested: list[str], policy_dir: Path | None) -> list[int]:
+    if requested == ["all"]:
+        return list(DCLAW_VALVES)
+    if requested == ["available"]:
+        valves = available_dclaw_valves(policy_dir)
+        if not valves:
+            raise SystemExit("no D'Claw expert is committed yet (drwkv/expert_policies/dclaw-T*.npz); "
+                             "train one with `python -m drwkv.experts train dclaw-T0`")
+        return valves
+    try:
+        return [int(v) for v in requested]
+    except ValueError:
+        raise SystemExit(f"--valves takes numbers 0-9, 'all' or 'available', got {requested}") from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return _run(args)
+    except MissingPolicyError as error:
+        raise SystemExit(f"error: {error}") from None
+
+
+def _run(args) -> int:
+    if args.command == "dclaw":
+        valves = _valves(args.valves, args.policy_dir)
+        committed = available_dclaw_valves(args.policy_dir)
+        missing = [v for v in valves if v not in committed]
+        if missing:
+            raise SystemExit(
+                f"no committed SAC expert for valve(s) {missing} (drwkv/expert_policies/dclaw-T<k>.npz); "
+                f"committed: {committed or 'none'}. Build those with `--valves available`, "
+                "or train the rest with `python -m drwkv.experts train dclaw-T<k>`")
+        episodes = PAPER_DCLAW_EPISODES if args.paper else args.episodes
+        started = time.perf_counter()
+        rows = [_row(dclaw_dataset(v, episodes, args.seed, args.cache_dir, args.policy_dir, force=args.force,
+                                   progress=True, batch=args.batch)) for v in valves]
+        print(f"{len(valves)} valve(s) ready in {time.perf_counter() - started:.1f} s")
+        print("| dataset | transitions | episodes | mean return | max return | build time |\n|---|---|---|---|---|---|")
+        print("\n".join(rows))
+    elif args.command == "locomotion":
+        steps = args.steps or locomotion_steps(args.env, args.level, args.paper, args.policy_dir)
+        dataset = locomotion_dataset(args.env, args.level, steps, args.seed, args.cache_dir, args.policy_dir,
+                                     force=args.force, progress=True, batch=args.batch)
+        print(_row(dataset))
+        print(json.dumps(dataset.summary(), indent=1))
+    elif args.command == "info":
+        path = Path(args.path)
+        dataset = read_minari(path) if path.is_dir() else read_d4rl(path)
+        print(json.dumps({**dataset.summary(), "source": dataset.metadata.source,
+                          "ref_min_score": dataset.metadata.ref_min_score,
+                          "ref_max_score": dataset.metadata.ref_max_score}, indent=1))
+    elif args.command == "list":
+        print("committed policies:", ", ".join(available_policies(args.policy_dir)) or "none")
+        folder = cache_dir(args.cache_dir) / "datasets"
+        files = sorted(folder.glob("*.hdf5")) if folder.is_dir() else []
+        print(f"cached datasets in {folder}:" + ("" if files else " none"))
+        for path in files:
+            print(" ", path.name)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

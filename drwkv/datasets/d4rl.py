@@ -1,0 +1,151 @@
+"""D4RL's HDF5 layout: one file of flat per-step arrays; episodes end where terminals or timeouts is set.
+
+Root datasets ``observations`` (N, obs_dim), ``actions`` (N, act_dim), ``rewards`` (N,), ``terminals``
+(N,), ``timeouts`` (N,), optionally ``next_observations``; D4RL's own files add ``infos/*`` and
+``metadata/*``, which we ignore except for our own ``metadata/drwkv_*`` entries written below.
+"""
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from drwkv.datasets.reference_scores import reference_scores
+from drwkv.datasets.trajectories import DatasetMetadata, TrajectoryDataset
+from drwkv.datasets.validation import DatasetError, as_flags, as_float32
+
+REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals", "timeouts")
+# Our metadata lives under metadata/ as scalar datasets, the way D4RL stores its own (attributes are
+# invisible to D4RL's loader, which walks datasets only).
+METADATA_PREFIX = "metadata/drwkv_"
+
+
+def _read_text(group: h5py.Group, key: str) -> str | None:
+    if key not in group:
+        return None
+    value = group[key][()]
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def _read_float(group: h5py.Group, key: str) -> float | None:
+    if key not in group:
+        return None
+    value = float(group[key][()])
+    return None if np.isnan(value) else value
+
+
+def read_d4rl(path: str | os.PathLike, env_id: str | None = None, name: str | None = None) -> TrajectoryDataset:
+    """Reads a D4RL-layout HDF5 file from a local path into a validated ``TrajectoryDataset``.
+
+    ``env_id`` overrides what the file says (D4RL's own files do not say); reference scores come from
+    the file's metadata if present, else from D4RL's table by environment family (hopper, ...).
+    A trailing partial episode is kept in the flat arrays, counted in ``partial_tail_steps`` and
+    reported with a warning.
+    """
+    path = Path(path)
+    context = f"D4RL file {str(path)!r}"
+    if not path.is_file():
+        raise DatasetError(f"{context}: no such file")
+    try:
+        with h5py.File(path, "r") as file:
+            missing = [key for key in REQUIRED_KEYS if key not in file]
+            if missing:
+                raise DatasetError(
+                    f"{context}: missing key(s) {missing}; found {sorted(file.keys())}. "
+                    f"A D4RL file needs {list(REQUIRED_KEYS)}"
+                )
+            not_datasets = [key for key in REQUIRED_KEYS if not isinstance(file[key], h5py.Dataset)]
+            if not_datasets:
+                raise DatasetError(f"{context}: {not_datasets} must be datasets, not groups")
+            raw = {key: file[key][()] for key in REQUIRED_KEYS}
+            next_observations = file["next_observations"][()] if "next_observations" in file else None
+            stored_name = _read_text(file, METADATA_PREFIX + "name")
+            stored_env = _read_text(file, METADATA_PREFIX + "env_id")
+            stored_source = _read_text(file, METADATA_PREFIX + "source")
+            stored_min = _read_float(file, METADATA_PREFIX + "ref_min_score")
+            stored_max = _read_float(file, METADATA_PREFIX + "ref_max_score")
+            stored_extra = _read_text(file, METADATA_PREFIX + "extra_json")
+    except DatasetError:
+        raise
+    except (OSError, KeyError, RuntimeError) as error:
+        # h5py reports a cut-off file as OSError ("truncated file: eof = ..."), at open or at read.
+        raise DatasetError(f"{context}: cannot be read as HDF5 (truncated or corrupt file?): {error}") from error
+
+    arrays = {
+        "observations": as_float32(raw["observations"], context, "observations"),
+        "actions": as_float32(raw["actions"], context, "actions"),
+        "rewards": as_float32(raw["rewards"], context, "rewards"),
+        "terminals": as_flags(raw["terminals"], context, "terminals"),
+        "timeouts": as_flags(raw["timeouts"], context, "timeouts"),
+    }
+    # D4RL stores rewards/terminals as (N,); some conversions store (N, 1).
+    for key in ("rewards", "terminals", "timeouts"):
+        if arrays[key].ndim == 2 and arrays[key].shape[1] == 1:
+            arrays[key] = arrays[key][:, 0]
+    if next_observations is not None:
+        next_observations = as_float32(next_observations, context, "next_observations")
+
+    env = env_id or stored_env or path.stem
+    default_min, default_max = reference_scores(env if env_id or stored_env else path.name)
+    metadata = DatasetMetadata(
+        name=name or stored_name or path.stem,
+        env_id=env,
+        source=stored_source or f"d4rl-hdf5:{path}",
+        ref_min_score=stored_min if stored_min is not None else default_min,
+        ref_max_score=stored_max if stored_max is not None else default_max,
+        extra=json.loads(stored_extra) if stored_extra else {},
+    )
+    try:
+        dataset = TrajectoryDataset(**arrays, next_observations=next_observations, metadata=metadata)
+    except DatasetError as error:
+        raise DatasetError(f"{context}: {error}") from error
+    if dataset.partial_tail_steps:
+        warnings.warn(
+            f"{context}: the last {dataset.partial_tail_steps} steps form a partial episode (no terminal "
+            f"or timeout at the end); they are kept in the flat arrays but are not one of the "
+            f"{dataset.num_episodes} complete episodes",
+            stacklevel=2,
+        )
+    return dataset
+
+
+def write_d4rl(dataset: TrajectoryDataset, path: str | os.PathLike, compression: str | None = "gzip") -> Path:
+    """Writes ``dataset`` in D4RL's layout (readable by D4RL-style loaders and by ``read_d4rl``).
+
+    The file is written to a temporary name and renamed, so an interrupted build never leaves a
+    truncated file under the final name.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    meta = dataset.metadata
+    with h5py.File(partial, "w") as file:
+        arrays = {
+            "observations": dataset.observations,
+            "actions": dataset.actions,
+            "rewards": dataset.rewards,
+            "terminals": dataset.terminals,
+            "timeouts": dataset.timeouts,
+        }
+        if dataset.next_observations is not None:
+            arrays["next_observations"] = dataset.next_observations
+        for key, values in arrays.items():
+            # shuffle+gzip compresses float observations well; track_times=False keeps bytes reproducible.
+            file.create_dataset(key, data=values, compression=compression,
+                                shuffle=compression is not None, track_times=False)
+        scalars = {
+            "name": meta.name,
+            "env_id": meta.env_id,
+            "source": meta.source,
+            "ref_min_score": np.nan if meta.ref_min_score is None else meta.ref_min_score,
+            "ref_max_score": np.nan if meta.ref_max_score is None else meta.ref_max_score,
+            "extra_json": json.dumps(meta.extra, sort_keys=True),
+        }
+        for key, value in scalars.items():
+            file.create_dataset(METADATA_PREFIX + key, data=value, track_times=False)
+    os.replace(partial, path)
+    return path

@@ -1,0 +1,314 @@
+"""Behaviour policies: SAC (stable-baselines3) experts for the D'Claw valves and locomotion tasks.
+
+    python -m drwkv.experts train dclaw-T0 --steps 100000
+    python -m drwkv.experts train hopper --steps 300000 --stop-return 1100 --name hopper-medium --snapshot-every 20000
+    python -m drwkv.experts evaluate dclaw-T0
+    python -m drwkv.experts list
+
+``train`` keeps its state in a work folder (default ``$DRWKV_CACHE/experts/<name>-seed<seed>``): the SB3
+model and replay buffer are checkpointed every ``--checkpoint-every`` steps and a rerun of the same
+command resumes from there. At the end it exports the actor alone to ``drwkv/expert_policies/<name>.npz``
+(numpy weights, a few hundred kB), evaluates that file over ``--eval-episodes`` seeded episodes, and
+writes ``<name>.json`` with the measured success / return and the exact command.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from drwkv.datasets.builders import random_returns
+from drwkv.datasets.cache import cache_dir
+from drwkv.datasets.registry import POLICY_DIR, env_keys, gym_id, make_env, policy_path
+from drwkv.datasets.rollouts import rollout
+from drwkv.datasets.sac_actor import SquashedGaussianActor
+
+# Evaluation episodes use their own seed block, far from the dataset builds' (seed 0, 1, ...).
+EVAL_SEED = 999
+
+
+def actor_from_sb3(model) -> SquashedGaussianActor:
+    """Copies a stable-baselines3 SAC actor's weights into a numpy ``SquashedGaussianActor``."""
+    import torch
+
+    actor = model.actor
+    linears = [m for m in actor.latent_pi if isinstance(m, torch.nn.Linear)]
+    others = [m for m in actor.latent_pi if not isinstance(m, (torch.nn.Linear, torch.nn.ReLU))]
+    if others or type(actor.features_extractor).__name__ != "FlattenExtractor":
+        raise ValueError("actor_from_sb3: only ReLU MLP actors on flat Box observations can be exported")
+    if getattr(actor, "use_sde", False):
+        raise ValueError("actor_from_sb3: gSDE actors are not supported")
+
+    def pair(linear):
+        return (linear.weight.detach().cpu().numpy().astype(np.float32).copy(),
+                linear.bias.detach().cpu().numpy().astype(np.float32).copy())
+
+    space = model.action_space
+    return SquashedGaussianActor(
+        hidden=tuple(pair(linear) for linear in linears),
+        mean=pair(actor.mu),
+        log_std=pair(actor.log_std),
+        action_low=np.asarray(space.low, dtype=np.float32),
+        action_high=np.asarray(space.high, dtype=np.float32),
+    )
+
+
+def evaluate(key: str, actor: SquashedGaussianActor, episodes: int, seed: int = EVAL_SEED,
+             quick: bool = False) -> dict:
+    """Seeded evaluation of an actor: its mode (deterministic), samples from its distribution (what the
+    datasets hold) and, as the normalisation floor, a uniform random policy. ``quick``: the mode only."""
+    report = {"episodes": episodes, "seed": seed}
+    for mode, sample in (("deterministic", False),) if quick else (("deterministic", False), ("sampled", True)):
+        result = rollout(lambda: make_env(key), actor, seed=seed, episodes=episodes, sample=sample,
+                         batch=min(episodes, 16))
+        entry = {
+            "return_mean": float(result.episode_returns.mean()),
+            "return_std": float(result.episode_returns.std()),
+            "return_min": float(result.episode_returns.min()),
+            "return_max": float(result.episode_returns.max()),
+            "length_mean": float(result.episode_lengths.mean()),
+        }
+        if result.successes is not None:
+            entry["success_rate"] = float(result.successes.mean())
+        report[mode] = entry
+    if quick:
+        return report
+    randoms = random_returns(key, episodes, seed)
+    report["random"] = {"return_mean": float(randoms.mean()), "return_std": float(randoms.std())}
+    return report
+
+
+def _callbacks(args, workdir: Path, progress: dict):
+    """Progress bar, checkpoints (model + replay buffer), periodic evaluation with early stopping."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm import tqdm
+
+    class Trainer(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.bar = tqdm(total=args.steps, initial=self.model.num_timesteps, unit="step",
+                            desc=args.name, dynamic_ncols=True, mininterval=5.0)
+            self.returns: deque = deque(maxlen=20)
+            self.successes: deque = deque(maxlen=20)
+            self.last_time = time.perf_counter()
+            self.stop_reason = None
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.training_env.num_envs)
+            for done, info in zip(self.locals["dones"], self.locals["infos"]):
+                if done and "episode" in info:
+                    self.returns.append(info["episode"]["r"])
+                    if "success" in info:
+                        self.successes.append(float(info["success"]))
+            steps = self.model.num_timesteps
+            if self.returns and steps % 1000 == 0:
+                postfix = {"ret20": f"{np.mean(self.returns):.1f}"}
+                if self.successes:
+                    postfix["succ20"] = f"{np.mean(self.successes):.2f}"
+                self.bar.set_postfix(postfix)
+            if steps % args.checkpoint_every == 0:
+                self.checkpoint()
+            if args.snapshot_every and steps % args.snapshot_every == 0:
+                self.snapshot()
+            if args.eval_every and steps % args.eval_every == 0 and steps >= args.min_steps:
+                if self.check_stop():
+                    self.checkpoint()
+                    return False
+            return True
+
+        def checkpoint(self) -> None:
+            now = time.perf_counter()
+            progress["train_seconds"] += now - self.last_time
+            self.last_time = now
+            progress["steps"] = int(self.model.num_timesteps)
+            # Write to temporary names and rename, so a kill mid-save leaves the previous checkpoint.
+            self.model.save(workdir / "model.tmp.zip")
+            self.model.save_replay_buffer(workdir / "replay_buffer.tmp.pkl")
+            os.replace(workdir / "model.tmp.zip", workdir / "model.zip")
+            os.replace(workdir / "replay_buffer.tmp.pkl", workdir / "replay_buffer.pkl")
+            (workdir / "progress.json").write_text(json.dumps(progress, indent=1))
+
+        def snapshot(self) -> None:
+            """Actors along the run, for medium-replay style datasets."""
+            actor = actor_from_sb3(self.model)
+            quick = evaluate(args.env, actor, episodes=args.quick_eval_episodes, quick=True)["deterministic"]
+            path = workdir / "snapshots" / f"step{self.model.num_timesteps:08d}.npz"
+            actor.save(path)
+            progress.setdefault("snapshots", []).append(
+                {"steps": int(self.model.num_timesteps), "file": path.name, **quick})
+            tqdm.write(f"snapshot {path.name}: return {quick['return_mean']:.1f}")
+
+        def check_stop(self) -> bool:
+            quick = evaluate(args.env, actor_from_sb3(self.model), episodes=args.quick_eval_episodes,
+                             quick=True)
+            det = quick["deterministic"]
+            progress.setdefault("evaluations", []).append({"steps": int(self.model.num_timesteps), **det})
+            tqdm.write(f"eval @ {self.model.num_timesteps}: return {det['return_mean']:.1f}"
+                       + (f", success {det['success_rate']:.2f}" if "success_rate" in det else ""))
+            if args.stop_success is not None and det.get("success_rate", -1) >= args.stop_success:
+                self.stop_reason = f"success {det['success_rate']:.2f} >= {args.stop_success}"
+            if args.stop_return is not None and det["return_mean"] >= args.stop_return:
+                self.stop_reason = f"return {det['return_mean']:.1f} >= {args.stop_return}"
+            if self.stop_reason:
+                progress["stopped"] = {"steps": int(self.model.num_timesteps), "reason": self.stop_reason}
+                tqdm.write(f"stopping: {self.stop_reason}")
+            return self.stop_reason is not None
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    return Trainer()
+
+
+def train(args) -> dict:
+    import torch
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.monitor import Monitor
+
+    torch.set_num_threads(args.threads)
+    workdir = Path(args.workdir or cache_dir(args.cache_dir) / "experts" / f"{args.name}-seed{args.seed}")
+    workdir.mkdir(parents=True, exist_ok=True)
+    env = Monitor(make_env(args.env))
+    progress_path = workdir / "progress.json"
+    command = "python -m drwkv.experts " + shlex.join(sys.argv[1:] if args.argv is None else args.argv)
+    if (workdir / "model.zip").is_file() and (workdir / "replay_buffer.pkl").is_file():
+        progress = json.loads(progress_path.read_text())
+        model = SAC.load(workdir / "model.zip", env=env, device="cpu")
+        model.load_replay_buffer(workdir / "replay_buffer.pkl")
+        print(f"resuming {args.name} from {workdir} at step {model.num_timesteps}", flush=True)
+        progress.setdefault("commands", []).append(command)
+    else:
+        progress = {"steps": 0, "train_seconds": 0.0, "commands": [command]}
+        model = SAC(
+            "MlpPolicy", env, seed=args.seed, device="cpu", verbose=0,
+            learning_rate=args.learning_rate, buffer_size=args.buffer_size,
+            learning_starts=args.learning_starts, batch_size=args.batch_size, gamma=args.gamma,
+            train_freq=args.train_freq, gradient_steps=args.gradient_steps,
+            policy_kwargs={"net_arch": list(args.net)},
+        )
+    callback = _callbacks(args, workdir, progress)
+    remaining = args.steps - model.num_timesteps
+    if remaining > 0 and not progress.get("stopped"):
+        started_steps = model.num_timesteps
+        started = time.perf_counter()
+        model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False)
+        rate = (model.num_timesteps - started_steps) / (time.perf_counter() - started)
+        progress["last_session_steps_per_second"] = rate
+        if not progress.get("stopped"):
+            callback.checkpoint()
+    env.close()
+
+    actor = actor_from_sb3(model)
+    out_dir = Path(args.out_dir)
+    actor_path = actor.save(policy_path(args.name, out_dir))
+    print(f"evaluating {actor_path} over {args.eval_episodes} seeded episodes ...", flush=True)
+    report = {
+        "name": args.name,
+        "env": args.env,
+        "env_id": gym_id(args.env),
+        "algorithm": "SAC (stable-baselines3 " + __import__("stable_baselines3").__version__ + ")",
+        "hyperparameters": {
+            "seed": args.seed, "learning_rate": args.learning_rate, "buffer_size": args.buffer_size,
+            "learning_starts": args.learning_starts, "batch_size": args.batch_size, "gamma": args.gamma,
+            "train_freq": args.train_freq, "gradient_steps": args.gradient_steps, "net_arch": list(args.net),
+        },
+        "train_steps": int(model.num_timesteps),
+        "train_seconds": round(progress["train_seconds"], 1),
+        "stopped_early": progress.get("stopped"),
+        "evaluations_during_training": progress.get("evaluations", []),
+        "evaluation": evaluate(args.env, actor, episodes=args.eval_episodes),
+        "actor_file": actor_path.name,
+        "actor_sha256": actor.fingerprint(),
+        "command": command,
+        "commands_run": progress["commands"],
+    }
+    snapshots = progress.get("snapshots", [])
+    if snapshots and args.export_snapshots:
+        report["snapshots"] = []
+        for snap in snapshots:
+            snap_actor = SquashedGaussianActor.load(workdir / "snapshots" / snap["file"])
+            snap_name = f"{args.name}-snapshot-{snap['steps']:08d}"
+            snap_actor.save(policy_path(snap_name, out_dir))
+            report["snapshots"].append({**snap, "policy": snap_name})
+    json_path = out_dir / f"{args.name}.json"
+    json_path.write_text(json.dumps(report, indent=1) + "\n")
+    det = report["evaluation"]["deterministic"]
+    print(f"{args.name}: {args.eval_episodes} episodes, return {det['return_mean']:.1f} +- {det['return_std']:.1f}"
+          + (f", success {det['success_rate']:.2%}" if "success_rate" in det else "")
+          + f" -> {json_path}", flush=True)
+    return report
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m drwkv.experts", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train (or resume) one SAC policy, evaluate it, export the actor")
+    t.add_argument("env", help=f"one of {', '.join(env_keys())} (or a gymnasium id)")
+    t.add_argument("--name", help="policy name (default: the env key, e.g. dclaw-T0)")
+    t.add_argument("--steps", type=int, default=100_000, help="total environment steps (resume target)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--workdir", help="checkpoint folder (default $DRWKV_CACHE/experts/<name>-seed<seed>)")
+    t.add_argument("--cache-dir", help="cache root (default $DRWKV_CACHE or ~/.cache/drwkv)")
+    t.add_argument("--out-dir", default=str(POLICY_DIR), help="where the actor .npz and .json go")
+    t.add_argument("--checkpoint-every", type=int, default=10_000)
+    t.add_argument("--eval-episodes", type=int, default=50, help="final seeded evaluation episodes")
+    t.add_argument("--eval-every", type=int, default=10_000, help="quick evaluation for early stopping (0: off)")
+    t.add_argument("--quick-eval-episodes", type=int, default=10)
+    t.add_argument("--min-steps", type=int, default=0, help="no early stop before this many steps")
+    t.add_argument("--stop-success", type=float, help="stop when quick-eval success reaches this")
+    t.add_argument("--stop-return", type=float, help="stop when quick-eval mean return reaches this")
+    t.add_argument("--snapshot-every", type=int, default=0, help="save actors along the run (medium-replay)")
+    t.add_argument("--export-snapshots", action="store_true", help="commit-ready copies of the snapshots")
+    t.add_argument("--learning-rate", type=float, default=3e-4)
+    t.add_argument("--buffer-size", type=int, help="replay capacity (default: --steps, i.e. keep everything; "
+                   "SB3 preallocates it and the checkpoint pickles all of it)")
+    t.add_argument("--learning-starts", type=int, default=1_000)
+    t.add_argument("--batch-size", type=int, default=256)
+    t.add_argument("--gamma", type=float, default=0.99)
+    t.add_argument("--train-freq", type=int, default=1)
+    t.add_argument("--gradient-steps", type=int, default=1)
+    t.add_argument("--net", type=int, nargs="+", default=[256, 256], help="hidden layer sizes")
+    t.add_argument("--threads", type=int, default=1, help="torch threads (the machine is shared)")
+
+    e = sub.add_parser("evaluate", help="evaluate a committed actor over seeded episodes")
+    e.add_argument("env")
+    e.add_argument("--name", help="policy name (default: the env key)")
+    e.add_argument("--episodes", type=int, default=50)
+    e.add_argument("--policy-dir", default=str(POLICY_DIR))
+
+    sub.add_parser("list", help="committed policies and their measured numbers")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "train":
+        args.name = args.name or args.env
+        args.argv = argv
+        args.buffer_size = args.buffer_size or args.steps
+        if args.stop_success is None and args.stop_return is None:
+            args.eval_every = 0
+        train(args)
+    elif args.command == "evaluate":
+        name = args.name or args.env
+        actor = SquashedGaussianActor.load(policy_path(name, Path(args.policy_dir)))
+        print(json.dumps(evaluate(args.env, actor, episodes=args.episodes), indent=1))
+    elif args.command == "list":
+        for path in sorted(POLICY_DIR.glob("*.json")):
+            report = json.loads(path.read_text())
+            det = report["evaluation"]["deterministic"]
+            success = f"success {det['success_rate']:.0%}" if "success_rate" in det else ""
+            print(f"{report['name']:>24}  {report['env_id']:<28} steps {report['train_steps']:>7}  "
+                  f"return {det['return_mean']:9.1f}  {success}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
