@@ -40,7 +40,7 @@ setup(
     packages=find_packages(include=["drwkv", "drwkv.*"])
     + ["drwkv_envs." + p if p else "drwkv_envs" for p in [""] + find_packages("envs")],
     package_dir={"drwkv": "drwkv", "drwkv_envs": "envs"},
-    package_data={"drwkv": ["experts/*.zip", "experts/*.json", "configs/*.json"]},
+    package_data={"drwkv": ["expert_policies/*.npz", "expert_policies/*.json", "configs/*.json"]},
     ext_modules=[
         CppExtension(
             name="drwkv._C",
