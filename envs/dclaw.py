@@ -97,7 +97,8 @@ class DClawTurnEnv(gym.Env):
         obs[20] = task.angle_error(self.target_angle, angle)
         return obs
 
-    def _info(self) -> dict:
+    def state_info(self) -> dict:
+        """Angle error, valve and target angle, success and each reward term of the current state."""
         angle = self.valve_angle
         error = task.angle_error(self.target_angle, angle)
         info = task.reward_terms(self._finger_qpos, self._finger_qvel, self.reset_pose, error)
@@ -146,7 +147,26 @@ class DClawTurnEnv(gym.Env):
         self.model.site_pos[self._target_site, 1] = self._mark_radius * math.cos(self.target_angle)
         mujoco.mj_forward(self.model, self.data)
         self._steps = 0
-        return self._observation(), self._info()
+        return self._observation(), self.state_info()
+
+    def set_state(self, finger_qpos, finger_qvel=None, valve_angle: float | None = None):
+        """Put the claw (and optionally the valve) into a given state; the fingers' commanded targets
+        become ``finger_qpos`` so the pose is held. Returns the observation of that state."""
+        qpos = np.asarray(finger_qpos, dtype=np.float64)
+        qvel = np.zeros(NUM_JOINTS) if finger_qvel is None else np.asarray(finger_qvel, dtype=np.float64)
+        if qpos.shape != (NUM_JOINTS,) or qvel.shape != (NUM_JOINTS,):
+            raise ValueError(f"DClawTurnEnv.set_state: finger_qpos and finger_qvel must have shape (9,), "
+                             f"got {qpos.shape} and {qvel.shape}")
+        if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
+            raise ValueError("DClawTurnEnv.set_state: state must be finite")
+        self._finger_qpos[:] = qpos
+        self._finger_qvel[:] = qvel
+        if valve_angle is not None:
+            self.data.qpos[self._valve_qpos] = float(valve_angle)
+        np.clip(qpos, self._ctrl_low, self._ctrl_high, out=self._target_ctrl)
+        self.data.ctrl[:] = self._target_ctrl
+        mujoco.mj_forward(self.model, self.data)
+        return self._observation()
 
     def step(self, action):
         a = self._check_action(action)
@@ -159,7 +179,7 @@ class DClawTurnEnv(gym.Env):
         mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
         self._steps += 1
 
-        info = self._info()
+        info = self.state_info()
         reward = (info["target_dist_cost"] + info["pose_diff_cost"] + info["joint_vel_cost"]
                   + info["bonus_small"] + info["bonus_big"])
         truncated = self._steps >= self.episode_steps

@@ -48,17 +48,17 @@ def _finger(k: int) -> str:
     <body name="finger{k}" pos="{x:.6g} {y:.6g} {MOUNT_HEIGHT}" euler="0 0 {phi:.6g}">
       <geom class="visual" type="box" size="0.017 0.023 0.007" pos="0 0 -0.004" rgba="{_BRACKET_RGBA}"/>
       <body name="finger{k}_link0" pos="0 0 {-o0}">
-        <joint name="f{k}_j0" axis="1 0 0" range="{lo0:.6g} {hi0:.6g}"/>
+        <joint name="f{k}_j0" axis="1 0 0" range="{lo0:.12g} {hi0:.12g}"/>
         <inertial pos="0 0 -0.034" mass="0.085" diaginertia="4e-5 4e-5 1.5e-5"/>
         <geom class="visual" type="box" size="0.0143 0.017 0.0233" pos="0 0 -0.03" rgba="{_FINGER_RGBA}"/>
         <geom class="visual" type="box" size="0.018 0.004 0.012" pos="0 0 -0.062" rgba="{_BRACKET_RGBA}"/>
         <body name="finger{k}_link1" pos="0 0 {-o1}">
-          <joint name="f{k}_j1" axis="0 1 0" range="{lo1:.6g} {hi1:.6g}"/>
+          <joint name="f{k}_j1" axis="0 1 0" range="{lo1:.12g} {hi1:.12g}"/>
           <inertial pos="0 0 -0.034" mass="0.085" diaginertia="4e-5 4e-5 1.5e-5"/>
           <geom class="visual" type="box" size="0.017 0.0143 0.0233" pos="0 0 -0.03" rgba="{_FINGER_RGBA}"/>
           <geom class="finger" type="capsule" size="0.013" fromto="0 0 -0.012 0 0 -0.052"/>
           <body name="finger{k}_link2" pos="0 0 {-o2}">
-            <joint name="f{k}_j2" axis="0 1 0" range="{lo2:.6g} {hi2:.6g}"/>
+            <joint name="f{k}_j2" axis="0 1 0" range="{lo2:.12g} {hi2:.12g}"/>
             <inertial pos="0 0 -0.035" mass="0.05" diaginertia="2e-5 2e-5 5e-6"/>
             <geom class="visual" type="box" size="0.012 0.0143 0.012" pos="0 0 -0.006" rgba="{_BRACKET_RGBA}"/>
             <geom class="finger" name="f{k}_tip" type="capsule" size="{TIP_RADIUS} {TIP_HALF_LENGTH}"
@@ -77,7 +77,7 @@ def build_mjcf(valve: int) -> str:
     fingers = "".join(_finger(k) for k in range(3))
     actuators = "\n".join(
         f'    <position name="a_f{k}_j{j}" joint="f{k}_j{j}" kp="{KP}" '
-        f'ctrlrange="{JOINT_RANGES[j][0]:.6g} {JOINT_RANGES[j][1]:.6g}" '
+        f'ctrlrange="{JOINT_RANGES[j][0]:.12g} {JOINT_RANGES[j][1]:.12g}" '
         f'forcerange="{-FORCE_LIMIT} {FORCE_LIMIT}"/>'
         for k in range(3) for j in range(3)
     )
@@ -95,7 +95,8 @@ def build_mjcf(valve: int) -> str:
   </visual>
   <default>
     <joint damping="0.1" armature="0.001"/>
-    <geom friction="{FRICTION}"/>
+    <!-- Stiff contacts (time constant 2 timesteps) keep fingertips from sinking millimetres into the valve. -->
+    <geom friction="{FRICTION}" solref="0.005 1"/>
     <default class="visual">
       <geom contype="0" conaffinity="0" density="0"/>
     </default>
