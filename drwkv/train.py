@@ -1,0 +1,223 @@
+"""``python -m drwkv.train``: single-task offline training and evaluation of DT and DRWKV4/5/6.
+
+With no arguments it runs the embedded default (preset ``quick``): builds a small D'Claw valve dataset
+into the cache if it is missing, trains DRWKV6 on it, evaluates it by recurrent rollouts and prints the
+score and the run directory. Every setting of ``TrainConfig`` is a flag (``--kind dt --updates 5000``);
+``--preset corl`` / ``--preset paper`` select published recipes; ``--config FILE.json`` reads settings
+from a file. A run directory (``--out``) holds config.json, checkpoint.pt, metrics.csv, eval.csv,
+TensorBoard events, curves.png, model.pt and summary.json; running the same command again resumes
+from the last checkpoint to the same result.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from drwkv.datasets import TrajectoryDataset
+from drwkv.models import make_model
+from drwkv.training.config import CORL_TARGET_RETURNS, TrainConfig, config_from_args
+from drwkv.training.datasets import open_dataset
+from drwkv.training.evaluation import EvalResult, evaluate
+from drwkv.training.segments import SegmentSampler, StateNormalizer
+from drwkv.training.trainer import (CHECKPOINT_NAME, CsvLog, Trainer, finite_or_none, plot_curves,
+                                    write_json)
+
+# Settings that may differ between the session that started a run and one that resumes it.
+_RESUMABLE_DIFFERENCES = {"progress", "tensorboard", "num_threads", "cache_dir", "out"}
+
+
+@dataclass
+class Run:
+    """Everything a training run needs, assembled from its config."""
+
+    config: TrainConfig
+    dataset: TrajectoryDataset
+    normalizer: StateNormalizer
+    target_returns: tuple[float, ...]
+    trainer: Trainer
+    out: Path
+
+
+def _check_env_matches(dataset: TrajectoryDataset) -> None:
+    import drwkv  # noqa: F401  (registers the D'Claw environments)
+
+    env_id = dataset.metadata.env_id
+    if env_id not in gym.registry:
+        raise ValueError(f"dataset {dataset.metadata.name!r} names environment {env_id!r}, which is not registered")
+    spec = gym.spec(env_id)
+    env = gym.make(spec)
+    try:
+        obs_shape, act_shape = env.observation_space.shape, env.action_space.shape
+    finally:
+        env.close()
+    if obs_shape != (dataset.obs_dim,) or act_shape != (dataset.act_dim,):
+        raise ValueError(
+            f"dataset {dataset.metadata.name!r} has observations of {dataset.obs_dim} and actions of "
+            f"{dataset.act_dim} numbers, but {env_id} has observation shape {obs_shape} and action shape "
+            f"{act_shape}: the dataset does not belong to this environment"
+        )
+
+
+def default_targets(config: TrainConfig, dataset: TrajectoryDataset) -> tuple[float, ...]:
+    """Explicit targets, else CORL's for the D4RL locomotion tasks, else the dataset's best return."""
+    if config.target_returns:
+        return config.target_returns
+    for family, targets in CORL_TARGET_RETURNS.items():
+        if family in dataset.metadata.name.lower() or family in dataset.metadata.env_id.lower():
+            return targets
+    return (float(dataset.episode_returns.max()),)
+
+
+def prepare(config: TrainConfig) -> Run:
+    if config.num_threads:
+        torch.set_num_threads(config.num_threads)
+    dataset = open_dataset(config.dataset, cache_dir=config.cache_dir, episodes=config.dataset_episodes)
+    _check_env_matches(dataset)
+    normalizer = StateNormalizer.fit(dataset.observations, enabled=config.normalize_states)
+    sampler = SegmentSampler(dataset, config.context_len, config.reward_scale, normalizer,
+                             max_timestep=config.max_ep_len - 1)
+    torch.manual_seed(config.seed)
+    model = make_model(config.kind, dataset.obs_dim, dataset.act_dim, **config.model_config(
+        dataset.obs_dim, dataset.act_dim))
+    trainer = Trainer(model, sampler, batch_size=config.batch_size, learning_rate=config.learning_rate,
+                      weight_decay=config.weight_decay, betas=config.betas, warmup_steps=config.warmup_steps,
+                      grad_clip=config.grad_clip, seed=config.seed)
+    return Run(config, dataset, normalizer, default_targets(config, dataset), trainer, config.run_dir())
+
+
+def _check_resumable(out: Path, config: TrainConfig) -> None:
+    saved_path = out / "config.json"
+    if not saved_path.exists():
+        return
+    saved = json.loads(saved_path.read_text())
+    current = json.loads(json.dumps(config.to_dict()))
+    changed = sorted(k for k in current if k not in _RESUMABLE_DIFFERENCES and saved.get(k) != current[k])
+    if changed and (out / CHECKPOINT_NAME).exists():
+        details = ", ".join(f"{k}: {saved.get(k)!r} -> {current[k]!r}" for k in changed)
+        raise ValueError(
+            f"run directory {out} holds a run with other settings ({details}); "
+            "choose another --out, or delete the directory to start over"
+        )
+
+
+def _eval_row(step: int, result: EvalResult, dataset: TrajectoryDataset) -> dict:
+    normalized = normalized_std = None
+    if dataset.metadata.ref_min_score is not None and dataset.metadata.ref_max_score is not None:
+        scores = np.asarray(dataset.normalized_score(result.returns))
+        normalized, normalized_std = float(scores.mean()), float(scores.std())
+    return {"step": step, "target_return": result.target_return, "return_mean": result.return_mean,
+            "return_std": result.return_std, "normalized_score": normalized, "normalized_std": normalized_std,
+            "success_rate": result.success_rate, "episodes": len(result.returns)}
+
+
+def run(config: TrainConfig) -> dict:
+    """Trains (or resumes) the run described by ``config`` and returns its summary."""
+    out = config.run_dir()
+    _check_resumable(out, config)
+    run_ = prepare(config)
+    trainer, dataset = run_.trainer, run_.dataset
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint = out / CHECKPOINT_NAME
+    resume_step, earlier_wall_s = None, 0.0
+    if checkpoint.exists():
+        earlier_wall_s = float(trainer.load_checkpoint(checkpoint).get("wall_s", 0.0))
+        resume_step = trainer.state.step
+        print(f"resuming {out} from update {resume_step}", file=sys.stderr)
+    write_json(out / "config.json", config.to_dict())
+    write_json(out / "policy.json", {"normalizer": run_.normalizer.to_dict(), "reward_scale": config.reward_scale,
+                                     "target_returns": list(run_.target_returns), "env_id": dataset.metadata.env_id,
+                                     "dataset": dataset.summary()})
+    train_log = CsvLog(out / "metrics.csv", ["step", "loss", "lr", "elapsed_s"], resume_step)
+    eval_log = CsvLog(out / "eval.csv", ["step", "target_return", "return_mean", "return_std", "normalized_score",
+                                         "normalized_std", "success_rate", "episodes"], resume_step)
+    writer = None
+    if config.tensorboard:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tensorboard"), purge_step=resume_step)
+
+    def log(step: int, loss: float, lr: float) -> None:
+        train_log.append({"step": step, "loss": loss, "lr": lr, "elapsed_s": round(trainer.state.elapsed_s, 3)})
+        if writer:
+            writer.add_scalar("train/loss", loss, step)
+            writer.add_scalar("train/lr", lr, step)
+
+    def evaluate_all(step: int) -> list[dict]:
+        rows = []
+        for target in run_.target_returns:
+            result = evaluate(trainer.model, dataset.metadata.env_id, run_.normalizer, config.reward_scale,
+                              target, config.eval_episodes, config.eval_seed)
+            row = _eval_row(step, result, dataset)
+            eval_log.append(row)
+            rows.append(row)
+            if writer:
+                for key in ("return_mean", "normalized_score", "success_rate"):
+                    if row[key] is not None:
+                        writer.add_scalar(f"eval/{key}/target_{target:g}", row[key], step)
+        plot_curves(train_log, eval_log, out / "curves.png", f"{config.kind} on {dataset.metadata.name}")
+        return rows
+
+    start = time.perf_counter()
+
+    def save(step: int) -> None:
+        trainer.save_checkpoint(checkpoint, extra={"wall_s": earlier_wall_s + time.perf_counter() - start})
+
+    trainer.train(config.updates, log_every=config.log_every, on_log=log, every=config.eval_every,
+                  on_every=evaluate_all, checkpoint_every=config.checkpoint_every, on_checkpoint=save,
+                  progress=config.progress, description=f"{config.kind} on {dataset.metadata.name}")
+    final = evaluate_all(trainer.state.step)
+    trainer.model.save(out / "model.pt")
+    if writer:
+        writer.close()
+    primary = final[0]
+    summary = {
+        "kind": config.kind,
+        "dataset": dataset.metadata.name,
+        "env_id": dataset.metadata.env_id,
+        "seed": config.seed,
+        "updates": trainer.state.step,
+        "target_return": primary["target_return"],
+        "eval_episodes": config.eval_episodes,
+        "eval_return_mean": primary["return_mean"],
+        "eval_return_std": primary["return_std"],
+        "normalized_score": finite_or_none(primary["normalized_score"]),
+        "normalized_score_std": finite_or_none(primary["normalized_std"]),
+        "success_rate": primary["success_rate"],
+        "per_target": final,
+        "train_time_s": round(trainer.state.elapsed_s, 2),
+        "wall_time_s": round(earlier_wall_s + time.perf_counter() - start, 2),  # all sessions of the run
+        "run_dir": str(out),
+    }
+    write_json(out / "summary.json", summary)
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        config = config_from_args(argv, description=__doc__.split("\n\n")[0])
+        summary = run(config)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"drwkv.train: error: {error}", file=sys.stderr)
+        return 2
+    score = summary["normalized_score"]
+    success = summary["success_rate"]
+    print(
+        f"{summary['kind']} on {summary['dataset']} after {summary['updates']} updates: "
+        f"return {summary['eval_return_mean']:.1f} ± {summary['eval_return_std']:.1f}"
+        + (f", normalised score {score:.1f}" if score is not None else "")
+        + (f", success {100 * success:.0f}%" if success is not None else "")
+        + f" over {summary['eval_episodes']} episodes (target {summary['target_return']:g})"
+    )
+    print(f"run directory: {summary['run_dir']} (summary.json, curves.png, model.pt)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Offline training machinery shared by ``drwkv.train`` (single task) and ``drwkv.lifelong``."""

@@ -1,0 +1,172 @@
+"""The typed configuration of a single-task training run, its presets, and its command line.
+
+One dataclass holds every setting (CORL style). A run's settings come, later overriding earlier, from:
+the dataclass defaults, a named preset (``--preset``), a JSON config file (``--config``), and
+command-line flags (``--updates 500``). The resolved config is written to the run directory, so a run
+is fully described by its ``config.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from drwkv.models.config import KINDS
+
+
+@dataclass
+class TrainConfig:
+    # --- data ----------------------------------------------------------------------------------------
+    dataset: str = "dclaw-T0-expert"  # a dataset name (built into the cache if missing) or a local file/folder
+    dataset_episodes: int = 300  # episodes per built D'Claw dataset when it has to be built
+    cache_dir: str | None = None  # default: $DRWKV_CACHE or ~/.cache/drwkv
+    # --- model ---------------------------------------------------------------------------------------
+    kind: str = "drwkv6"
+    embed_dim: int = 128
+    n_layers: int = 3
+    n_heads: int = 1  # DT attention heads
+    head_size: int = 64  # RWKV v5/v6 head size
+    dropout: float = 0.1
+    context_len: int = 20  # K: steps per training segment (3K tokens)
+    max_ep_len: int = 1000  # rows of the timestep embedding
+    # --- optimisation --------------------------------------------------------------------------------
+    updates: int = 1500
+    batch_size: int = 64
+    learning_rate: float = 8e-4
+    weight_decay: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    warmup_steps: int = 150  # linear learning-rate warmup, then constant (CORL)
+    grad_clip: float = 0.25
+    reward_scale: float = 0.01  # return-to-go is multiplied by this before it enters the model
+    normalize_states: bool = True  # by the dataset's mean and std (+1e-6)
+    # --- evaluation ----------------------------------------------------------------------------------
+    target_returns: tuple[float, ...] = ()  # () = the best episode return in the dataset
+    eval_every: int = 500  # updates between evaluations (0: only at the end)
+    eval_episodes: int = 20
+    eval_seed: int = 1_000_000  # evaluation episode i resets with eval_seed + i (disjoint from data seeds)
+    # --- run -----------------------------------------------------------------------------------------
+    seed: int = 0
+    out: str | None = None  # run directory; default runs/<dataset>/<kind>/seed<seed>
+    checkpoint_every: int = 500
+    log_every: int = 25
+    num_threads: int = 0  # torch intra-op threads; 0 keeps torch's default
+    tensorboard: bool = True
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown model kind {self.kind!r}; choose one of {', '.join(KINDS)}")
+        positive = ("updates", "batch_size", "context_len", "embed_dim", "n_layers", "eval_episodes",
+                    "checkpoint_every", "log_every", "max_ep_len", "dataset_episodes")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.eval_every < 0 or self.warmup_steps < 0:
+            raise ValueError("eval_every and warmup_steps must be >= 0")
+        if self.learning_rate <= 0 or self.reward_scale <= 0:
+            raise ValueError("learning_rate and reward_scale must be > 0")
+        self.betas = tuple(float(b) for b in self.betas)
+        self.target_returns = tuple(float(r) for r in self.target_returns)
+
+    def run_dir(self) -> Path:
+        if self.out:
+            return Path(self.out)
+        return Path("runs") / Path(self.dataset).name / self.kind / f"seed{self.seed}"
+
+    def model_config(self, state_dim: int, act_dim: int) -> dict[str, Any]:
+        """Keyword arguments for ``drwkv.models.make_model``."""
+        return dict(embed_dim=self.embed_dim, n_layers=self.n_layers, n_heads=self.n_heads,
+                    head_size=self.head_size, dropout=self.dropout, context_len=self.context_len,
+                    max_ep_len=self.max_ep_len)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+# Presets: named bundles of overrides. "quick" is the embedded default of `python -m drwkv.train`.
+PRESETS: dict[str, dict[str, Any]] = {
+    "quick": {},
+    # CORL's Decision Transformer (../shared/notes/offline-rl.md).
+    "corl": dict(embed_dim=128, n_layers=3, n_heads=1, dropout=0.1, context_len=20, max_ep_len=1000,
+                 batch_size=4096, learning_rate=8e-4, weight_decay=1e-4, betas=(0.9, 0.999),
+                 warmup_steps=10_000, grad_clip=0.25, updates=100_000, eval_every=5_000,
+                 eval_episodes=100, reward_scale=0.001),
+    # The Decision-RWKV paper: CORL's recipe at 10k updates, batch 64, 12 layers, target 12000.
+    "paper": dict(embed_dim=128, n_layers=12, n_heads=1, dropout=0.1, context_len=20, max_ep_len=1000,
+                  batch_size=64, learning_rate=8e-4, weight_decay=1e-4, warmup_steps=1_000,
+                  grad_clip=0.25, updates=10_000, eval_every=1_000, eval_episodes=10,
+                  reward_scale=0.001, target_returns=(12_000.0,)),
+}
+
+# CORL's evaluation targets for the D4RL locomotion tasks (used when a locomotion dataset is chosen
+# and no target is given).
+CORL_TARGET_RETURNS = {"halfcheetah": (12_000.0, 6_000.0), "hopper": (3_600.0, 1_800.0),
+                       "walker2d": (5_000.0, 2_500.0)}
+
+
+def _field_types() -> dict[str, Any]:
+    return typing.get_type_hints(TrainConfig)
+
+
+def _parse_bool(text: str) -> bool:
+    lowered = text.lower()
+    if lowered in ("1", "true", "yes", "on"):
+        return True
+    if lowered in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
+
+
+def _add_field(parser: argparse.ArgumentParser, f: dataclasses.Field, hint: Any) -> None:
+    flag = "--" + f.name.replace("_", "-")
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is bool:
+        parser.add_argument(flag, type=_parse_bool, metavar="BOOL", default=argparse.SUPPRESS)
+    elif origin is tuple:
+        parser.add_argument(flag, type=float, nargs="*", default=argparse.SUPPRESS)
+    else:
+        base = next((a for a in args if a is not type(None)), hint) if args else hint
+        parser.add_argument(flag, type=base, default=argparse.SUPPRESS)
+
+
+def build_parser(description: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=description,
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="quick",
+                        help="named settings applied before --config and the flags")
+    parser.add_argument("--config", type=Path, help="JSON file of TrainConfig fields")
+    hints = _field_types()
+    for f in dataclasses.fields(TrainConfig):
+        _add_field(parser, f, hints[f.name])
+    return parser
+
+
+def load_config_file(path: Path) -> dict[str, Any]:
+    try:
+        values = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ValueError(f"config file {path} does not exist") from None
+    except json.JSONDecodeError as error:
+        raise ValueError(f"config file {path} is not valid JSON: {error}") from None
+    if not isinstance(values, dict):
+        raise ValueError(f"config file {path} must hold a JSON object of TrainConfig fields")
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"config file {path}: unknown settings {unknown}; known: {sorted(known)}")
+    return values
+
+
+def config_from_args(argv: list[str] | None = None, description: str = "") -> TrainConfig:
+    """Defaults < preset < config file < flags."""
+    args = vars(build_parser(description).parse_args(argv))
+    values: dict[str, Any] = dict(PRESETS[args.pop("preset")])
+    config_file = args.pop("config", None)
+    if config_file is not None:
+        values.update(load_config_file(config_file))
+    values.update(args)
+    return TrainConfig(**values)

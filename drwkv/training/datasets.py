@@ -1,0 +1,39 @@
+"""Finds the dataset a run names: a local D4RL file or Minari folder, or a named dataset built into the cache."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from drwkv.datasets import TrajectoryDataset, read_d4rl, read_minari
+from drwkv.datasets.builders import LOCOMOTION_LEVELS
+from drwkv.datasets.registry import LOCOMOTION_IDS
+
+DCLAW_NAME = re.compile(r"^dclaw-T(\d)-expert$")
+
+
+def dataset_names() -> list[str]:
+    return [f"dclaw-T{k}-expert" for k in range(10)] + [
+        f"{env}-{level}" for env in LOCOMOTION_IDS for level in LOCOMOTION_LEVELS
+    ]
+
+
+def open_dataset(name: str, cache_dir: str | None = None, episodes: int = 300) -> TrajectoryDataset:
+    """``name`` is a path (``.hdf5``/``.h5`` file in D4RL layout, or a Minari dataset folder) or a dataset
+    name such as ``dclaw-T0-expert`` (``episodes`` episodes) or ``hopper-medium``, loaded from the cache or
+    built there from the committed policies."""
+    from drwkv.data import dclaw_dataset, locomotion_dataset
+
+    path = Path(name).expanduser()
+    if path.is_file():
+        return read_d4rl(path)
+    if path.is_dir():
+        return read_minari(path)
+    if match := DCLAW_NAME.match(name):
+        return dclaw_dataset(int(match.group(1)), episodes=episodes, cache=cache_dir, progress=True)
+    for env in LOCOMOTION_IDS:
+        for level in LOCOMOTION_LEVELS:
+            if name == f"{env}-{level}":
+                return locomotion_dataset(env, level, cache=cache_dir, progress=True)
+    raise ValueError(
+        f"unknown dataset {name!r}: not a file or folder, and not one of {', '.join(dataset_names())}"
+    )

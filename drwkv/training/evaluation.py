@@ -1,0 +1,93 @@
+"""Evaluation by rollouts: the decision model acts one step at a time with its recurrent policy.
+
+All episodes of an evaluation run side by side as one batch (one environment each, stepped in lock
+step), so the model's per-step cost is paid once per step for the whole batch. Episode ``i`` resets
+with seed ``seed + i``: an evaluation is exactly reproducible and independent of the training seed.
+The return-to-go fed to the model starts at the target return and falls by each reward received
+(Decision Transformer's conditioning), scaled as in training.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from drwkv.training.segments import StateNormalizer
+
+
+@dataclass
+class EvalResult:
+    target_return: float
+    returns: np.ndarray  # (episodes,)
+    lengths: np.ndarray  # (episodes,)
+    successes: np.ndarray | None  # (episodes,) bool, where the environment reports success
+
+    @property
+    def return_mean(self) -> float:
+        return float(self.returns.mean())
+
+    @property
+    def return_std(self) -> float:
+        return float(self.returns.std())
+
+    @property
+    def success_rate(self) -> float | None:
+        return None if self.successes is None else float(self.successes.mean())
+
+
+def _success(info: dict) -> bool | None:
+    for key in ("success", "is_success"):
+        if key in info:
+            return bool(info[key])
+    return None
+
+
+@torch.inference_mode()
+def evaluate(model, env_id: str, normalizer: StateNormalizer, reward_scale: float, target_return: float,
+             episodes: int, seed: int, env_kwargs: dict | None = None) -> EvalResult:
+    """Runs ``episodes`` seeded episodes of ``env_id`` with ``model`` acting recurrently."""
+    import drwkv  # noqa: F401  (registers the D'Claw environments)
+
+    envs = [gym.make(env_id, **(env_kwargs or {})) for _ in range(episodes)]
+    try:
+        low = torch.as_tensor(envs[0].action_space.low, dtype=torch.float32)
+        high = torch.as_tensor(envs[0].action_space.high, dtype=torch.float32)
+        obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]).astype(np.float32)
+        was_training = model.training
+        model.eval()
+        state = model.initial_state(episodes)
+        returns = np.zeros(episodes, np.float64)
+        lengths = np.zeros(episodes, np.int64)
+        successes: list[bool | None] = [None] * episodes
+        active = np.ones(episodes, bool)
+        t = 0
+        while active.any():
+            rtg = torch.from_numpy(((target_return - returns) * reward_scale).astype(np.float32))
+            states = torch.from_numpy(normalizer(obs))
+            timesteps = torch.full((episodes,), t, dtype=torch.int64)
+            actions, state = model.step(state, rtg, states, timesteps)
+            actions = torch.maximum(torch.minimum(actions.float(), high), low)
+            state = model.push_action(state, actions)
+            actions_np = actions.numpy()
+            for i in np.flatnonzero(active):
+                obs_i, reward, terminated, truncated, info = envs[i].step(actions_np[i])
+                obs[i] = obs_i
+                returns[i] += reward
+                lengths[i] += 1
+                if terminated or truncated:
+                    active[i] = False
+                    successes[i] = _success(info)
+            t += 1
+        model.train(was_training)
+    finally:
+        for env in envs:
+            env.close()
+    known = [s for s in successes if s is not None]
+    return EvalResult(
+        target_return=float(target_return),
+        returns=returns,
+        lengths=lengths,
+        successes=np.asarray(successes, bool) if len(known) == episodes else None,
+    )

@@ -1,0 +1,111 @@
+"""Training segments: K-step windows of trajectories, as a decision model consumes them.
+
+Trajectories are drawn in proportion to their length (so every step is equally likely to start a
+segment) and a segment starts at a uniformly chosen step of its trajectory (CORL's scheme). A segment
+that runs past the end of its trajectory is padded on the right and masked: causal models never let
+later (padded) tokens change earlier ones, and the loss ignores them.
+
+Everything per step (normalised state, scaled return-to-go, timestep) is computed once up front, so a
+batch is a handful of vectorised numpy gathers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from drwkv.datasets import TrajectoryDataset
+
+
+@dataclass(frozen=True)
+class StateNormalizer:
+    """States are fed to models as (s - mean) / std, with std + 1e-6 so constant features stay finite."""
+
+    mean: np.ndarray
+    std: np.ndarray
+
+    @classmethod
+    def fit(cls, observations: np.ndarray, enabled: bool = True) -> "StateNormalizer":
+        dim = observations.shape[1]
+        if not enabled:
+            return cls(np.zeros(dim, np.float32), np.ones(dim, np.float32))
+        obs = observations.astype(np.float64)
+        return cls(obs.mean(0).astype(np.float32), (obs.std(0) + 1e-6).astype(np.float32))
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        return ((states - self.mean) / self.std).astype(np.float32)
+
+    def to_dict(self) -> dict:
+        return {"mean": self.mean.tolist(), "std": self.std.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "StateNormalizer":
+        return cls(np.asarray(d["mean"], np.float32), np.asarray(d["std"], np.float32))
+
+
+@dataclass
+class Batch:
+    states: torch.Tensor  # (B, K, state_dim), normalised
+    actions: torch.Tensor  # (B, K, act_dim)
+    returns_to_go: torch.Tensor  # (B, K), scaled by reward_scale
+    timesteps: torch.Tensor  # (B, K) int64, step index within the episode
+    padding_mask: torch.Tensor  # (B, K) bool, True where the step is real
+
+
+class SegmentSampler:
+    """Draws batches of K-step segments from the complete episodes of one or more datasets."""
+
+    def __init__(self, datasets: list[TrajectoryDataset] | TrajectoryDataset, context_len: int,
+                 reward_scale: float, normalizer: StateNormalizer, max_timestep: int | None = None):
+        if isinstance(datasets, TrajectoryDataset):
+            datasets = [datasets]
+        if not datasets:
+            raise ValueError("SegmentSampler needs at least one dataset")
+        self.context_len = context_len
+        states, actions, rtg, steps, starts, lengths = [], [], [], [], [], []
+        offset = 0
+        for data in datasets:
+            for e in range(data.num_episodes):
+                episode = data.episode(e)
+                states.append(normalizer(episode.observations))
+                actions.append(episode.actions.astype(np.float32))
+                rtg.append((episode.returns_to_go() * reward_scale).astype(np.float32))
+                steps.append(np.arange(episode.length, dtype=np.int64))
+                starts.append(offset)
+                lengths.append(episode.length)
+                offset += episode.length
+        if offset == 0:
+            raise ValueError("SegmentSampler: the datasets hold no complete episode")
+        self.states = np.concatenate(states)
+        self.actions = np.concatenate(actions)
+        self.returns_to_go = np.concatenate(rtg)
+        self.timesteps = np.concatenate(steps)
+        if max_timestep is not None:
+            np.minimum(self.timesteps, max_timestep, out=self.timesteps)
+        self.episode_starts = np.asarray(starts, np.int64)
+        self.episode_lengths = np.asarray(lengths, np.int64)
+        self.episode_probs = self.episode_lengths / self.episode_lengths.sum()
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.episode_lengths.sum())
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        episodes = rng.choice(len(self.episode_lengths), size=batch_size, p=self.episode_probs)
+        return self.segments(episodes, rng.integers(0, self.episode_lengths[episodes]))
+
+    def segments(self, episodes: np.ndarray, offsets: np.ndarray) -> Batch:
+        """The segments starting at step ``offsets[i]`` of episode ``episodes[i]``."""
+        lengths = self.episode_lengths[episodes][:, None]
+        local = offsets[:, None] + np.arange(self.context_len)[None, :]
+        real = local < lengths
+        index = self.episode_starts[episodes][:, None] + np.minimum(local, lengths - 1)
+        mask = real[..., None]
+        return Batch(
+            states=torch.from_numpy(np.where(mask, self.states[index], 0.0).astype(np.float32)),
+            actions=torch.from_numpy(np.where(mask, self.actions[index], 0.0).astype(np.float32)),
+            returns_to_go=torch.from_numpy(np.where(real, self.returns_to_go[index], 0.0).astype(np.float32)),
+            timesteps=torch.from_numpy(np.where(real, self.timesteps[index], 0)),
+            padding_mask=torch.from_numpy(real),
+        )

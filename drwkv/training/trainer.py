@@ -1,0 +1,228 @@
+"""The one trainer for every decision model kind: updates, checkpoints, logs, evaluations, plots.
+
+A ``Trainer`` owns a model, its AdamW optimiser with linear warmup, a segment sampler and the random
+generators. ``update`` does one gradient step on a batch; ``train`` runs a loop of updates with
+progress, logging, periodic evaluation and checkpoints. Lifelong learning reuses ``update`` and the
+checkpointing with its own data mixing.
+
+Reproducibility: the model is initialised from ``seed``, batches come from a numpy generator seeded
+with ``seed``, dropout from torch's generator; all three generators are saved in every checkpoint,
+so a run interrupted and resumed gives the same weights as one that was not.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from drwkv.training.segments import Batch, SegmentSampler
+
+CHECKPOINT_NAME = "checkpoint.pt"
+
+
+def masked_action_loss(predicted: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean squared error over the real (unpadded) steps only."""
+    weights = mask.to(predicted.dtype).unsqueeze(-1)
+    return ((predicted - target).square() * weights).sum() / (weights.sum() * predicted.shape[-1]).clamp(min=1)
+
+
+def make_optimizer(model: torch.nn.Module, learning_rate: float, weight_decay: float,
+                   betas: tuple[float, float]) -> torch.optim.AdamW:
+    """AdamW with weight decay on matrices only (not on biases, norms, embeddings of one vector, decays)."""
+    decay, no_decay = [], []
+    for name, param in model.named_parameters():
+        if not param.requires_grad:
+            continue
+        (decay if param.dim() >= 2 and "timestep" not in name else no_decay).append(param)
+    groups = [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=learning_rate, betas=betas)
+
+
+def warmup_schedule(optimizer: torch.optim.Optimizer, warmup_steps: int) -> torch.optim.lr_scheduler.LambdaLR:
+    return torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda step: min(1.0, (step + 1) / warmup_steps) if warmup_steps else 1.0
+    )
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be read or does not belong to this run."""
+
+
+@dataclass
+class TrainerState:
+    step: int = 0
+    elapsed_s: float = 0.0  # training wall time summed over every session of the run
+
+
+class Trainer:
+    def __init__(self, model: torch.nn.Module, sampler: SegmentSampler, *, batch_size: int,
+                 learning_rate: float, weight_decay: float, betas: tuple[float, float], warmup_steps: int,
+                 grad_clip: float, seed: int):
+        self.model = model
+        self.sampler = sampler
+        self.batch_size = batch_size
+        self.grad_clip = grad_clip
+        self.optimizer = make_optimizer(model, learning_rate, weight_decay, betas)
+        self.scheduler = warmup_schedule(self.optimizer, warmup_steps)
+        self.rng = np.random.default_rng(seed)
+        self.state = TrainerState()
+
+    # --- one update ----------------------------------------------------------------------------------
+    def loss(self, batch: Batch) -> torch.Tensor:
+        predicted = self.model(batch.states, batch.actions, batch.returns_to_go, batch.timesteps,
+                               padding_mask=batch.padding_mask)
+        return masked_action_loss(predicted, batch.actions, batch.padding_mask)
+
+    def update(self, batch: Batch | None = None) -> float:
+        """One AdamW step on ``batch`` (drawn from the sampler if not given); returns the loss."""
+        self.model.train()
+        if batch is None:
+            batch = self.sampler.sample(self.batch_size, self.rng)
+        loss = self.loss(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.state.step += 1
+        return float(loss.detach())
+
+    # --- checkpoints ---------------------------------------------------------------------------------
+    def save_checkpoint(self, path: Path, extra: dict | None = None) -> None:
+        payload = {
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "numpy_rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "step": self.state.step,
+            "elapsed_s": self.state.elapsed_s,
+            "extra": extra or {},
+        }
+        path = Path(path)
+        tmp = path.with_suffix(".tmp")
+        torch.save(payload, tmp)
+        tmp.replace(path)  # atomic: an interruption never leaves a half-written checkpoint
+
+    def load_checkpoint(self, path: Path) -> dict:
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=False)
+            self.model.load_state_dict(payload["model"])
+            self.optimizer.load_state_dict(payload["optimizer"])
+            self.scheduler.load_state_dict(payload["scheduler"])
+            self.rng.bit_generator.state = payload["numpy_rng"]
+            torch.set_rng_state(payload["torch_rng"])
+            self.state = TrainerState(step=int(payload["step"]), elapsed_s=float(payload["elapsed_s"]))
+        except CheckpointError:
+            raise
+        except Exception as error:  # torch.load raises many types on a damaged file
+            raise CheckpointError(
+                f"checkpoint {path} is corrupt or does not match this model ({type(error).__name__}: {error}); "
+                "delete it to start the run afresh"
+            ) from error
+        return payload.get("extra", {})
+
+    # --- the loop ------------------------------------------------------------------------------------
+    def train(self, until_step: int, *, log_every: int = 25, on_log: Callable[[int, float, float], None] | None = None,
+              every: int = 0, on_every: Callable[[int], None] | None = None, checkpoint_every: int = 0,
+              on_checkpoint: Callable[[int], None] | None = None, progress: bool = True,
+              description: str = "training") -> None:
+        """Updates until ``self.state.step == until_step``, calling the hooks on their schedules."""
+        bar = tqdm(total=until_step, initial=self.state.step, desc=description, disable=not progress,
+                   dynamic_ncols=True)
+        losses: list[float] = []
+        try:
+            while self.state.step < until_step:
+                start = time.perf_counter()
+                losses.append(self.update())
+                self.state.elapsed_s += time.perf_counter() - start
+                step = self.state.step
+                bar.update(1)
+                if step % log_every == 0 or step == until_step:
+                    mean_loss = float(np.mean(losses))
+                    losses.clear()
+                    bar.set_postfix(loss=f"{mean_loss:.4f}")
+                    if on_log:
+                        on_log(step, mean_loss, self.scheduler.get_last_lr()[0])
+                if on_every and every and step % every == 0 and step != until_step:
+                    on_every(step)
+                if on_checkpoint and checkpoint_every and (step % checkpoint_every == 0 or step == until_step):
+                    on_checkpoint(step)
+        finally:
+            bar.close()
+
+
+# ----------------------------------------------------------------------------------------------------
+# Run-directory files: CSV logs that survive resumption, and plots
+# ----------------------------------------------------------------------------------------------------
+class CsvLog:
+    """Appends rows to a CSV; on resume, rows past the checkpoint's step are dropped (they will be redone)."""
+
+    def __init__(self, path: Path, fields: list[str], resume_step: int | None):
+        self.path, self.fields = Path(path), fields
+        rows = []
+        if resume_step is not None and self.path.exists():
+            with self.path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= resume_step]
+        with self.path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fields)
+            writer.writeheader()
+            writer.writerows(rows)
+
+    def append(self, row: dict) -> None:
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, fieldnames=self.fields).writerow(row)
+
+    def rows(self) -> list[dict]:
+        with self.path.open() as f:
+            return list(csv.DictReader(f))
+
+
+def plot_curves(train_log: CsvLog, eval_log: CsvLog, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    train_rows, eval_rows = train_log.rows(), eval_log.rows()
+    fig, (ax_loss, ax_eval) = plt.subplots(1, 2, figsize=(11, 4))
+    if train_rows:
+        ax_loss.plot([int(r["step"]) for r in train_rows], [float(r["loss"]) for r in train_rows])
+    ax_loss.set(xlabel="update", ylabel="action MSE", title="training loss", yscale="log")
+    ax_loss.grid(alpha=0.3)
+    for target in sorted({r["target_return"] for r in eval_rows}, key=float):
+        rows = [r for r in eval_rows if r["target_return"] == target]
+        steps = [int(r["step"]) for r in rows]
+        key = "normalized_score" if rows and rows[0]["normalized_score"] not in ("", "None") else "return_mean"
+        mean = np.array([float(r[key]) for r in rows])
+        std_key = "normalized_std" if key == "normalized_score" else "return_std"
+        std = np.array([float(r[std_key]) for r in rows])
+        ax_eval.plot(steps, mean, marker="o", label=f"target {float(target):g}")
+        ax_eval.fill_between(steps, mean - std, mean + std, alpha=0.2)
+        ax_eval.set_ylabel("normalised score" if key == "normalized_score" else "return")
+    ax_eval.set(xlabel="update", title="evaluation (mean ± std over episodes)")
+    ax_eval.grid(alpha=0.3)
+    if eval_rows:
+        ax_eval.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def finite_or_none(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def write_json(path: Path, payload: dict) -> None:
+    tmp = Path(path).with_suffix(".tmp")
+    tmp.write_text(json.dumps(payload, indent=2))
+    tmp.replace(path)
