@@ -1,13 +1,352 @@
-// placeholder until the WKV4 kernel lands
+// WKV4 (RWKV-4 time mixing) forward and backward CPU kernels.
+//
+// The recurrence is scalar per channel and serial in time, so the parallelism is across (batch, channel):
+// one work item is a batch row and a block of kLanes consecutive channels, walked through time together,
+// so that every step is a few SIMD instructions over the block (the lane loops below are plain loops the
+// compiler vectorises; the exponentials are Eigen's vectorised exp). The state is kept in the max-shifted
+// form of notes/wkv-math.md, so exp() only ever sees non-positive arguments: k of +-60 (or more) cannot
+// overflow, forward or backward.
+//
+// Per lane, with d = x - z, the two shift factors exp(x - max(x,z)) and exp(z - max(x,z)) are
+// (exp(-|d|), 1) when d < 0 and (1, exp(-|d|)) otherwise: one exp per max-shift instead of two.
+
+#include <ATen/Dispatch.h>
+#include <ATen/Parallel.h>
+#include <Eigen/Core>
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
 #include "wkv.h"
+
 namespace drwkv {
-std::tuple<at::Tensor, at::Tensor> wkv4_forward(const at::Tensor& k, const at::Tensor& v, const at::Tensor& w,
-                                                const at::Tensor& u, const at::Tensor& state) {
-  TORCH_CHECK(false, "wkv4 not implemented yet");
+namespace {
+
+// Channels per work item: four 512-bit vectors. It is a compile-time constant (never derived from the
+// thread count), so each channel goes through the same instructions whatever the number of threads and
+// the results are bitwise identical across thread counts.
+template <typename scalar_t>
+constexpr int kLanes = 256 / sizeof(scalar_t);
+
+// Below this many batch*time*channel elements a call runs on the calling thread: waking the OpenMP team
+// costs more than the work. The T = 1 recurrent inference step lands here.
+constexpr int64_t kMinParallelElements = 1 << 14;
+
+// Copies n <= W values and fills the W - n padding lanes with `pad`.
+template <int W, typename scalar_t>
+inline void load(scalar_t* dst, const scalar_t* src, int64_t n, scalar_t pad) {
+  if (n == W) {
+    for (int i = 0; i < W; ++i) dst[i] = src[i];
+  } else {
+    for (int64_t i = 0; i < n; ++i) dst[i] = src[i];
+    for (int64_t i = n; i < W; ++i) dst[i] = pad;
+  }
 }
+
+template <int W, typename scalar_t>
+inline void store(scalar_t* dst, const scalar_t* src, int64_t n) {
+  if (n == W) {
+    for (int i = 0; i < W; ++i) dst[i] = src[i];
+  } else {
+    for (int64_t i = 0; i < n; ++i) dst[i] = src[i];
+  }
+}
+
+// ex = exp(-|d|) over N lanes (Eigen's vectorised exp; always of a non-positive argument).
+template <int N, typename scalar_t>
+inline void exp_neg_abs(scalar_t* ex, const scalar_t* d) {
+  using Lanes = Eigen::Array<scalar_t, N, 1>;
+  Eigen::Map<Lanes> out(ex);
+  out = (-Eigen::Map<const Lanes>(d).abs()).exp();
+}
+
+template <typename scalar_t>
+struct Inputs {  // contiguous inputs of one call
+  const scalar_t* k;
+  const scalar_t* v;
+  const scalar_t* w;
+  const scalar_t* u;
+  const scalar_t* state;
+  int64_t B, T, C;
+};
+
+// The block's constants: lw = -exp(w) (the log decay) and u. Padding lanes get harmless finite values.
+template <int W, typename scalar_t>
+inline void load_constants(const Inputs<scalar_t>& in, int64_t c0, int64_t n, scalar_t* lw, scalar_t* u) {
+  load<W>(lw, in.w + c0, n, scalar_t(0));
+  using Lanes = Eigen::Array<scalar_t, W, 1>;
+  Eigen::Map<Lanes> log_decay(lw);
+  log_decay = -log_decay.exp();
+  load<W>(u, in.u + c0, n, scalar_t(0));
+}
+
+// Per step, the backward's replay records the state (aa, bb, pp) before the step and the step's two
+// exp(-|d|) factors (output shift, state shift).
+constexpr int kHistoryRows = 5;
+
+// Runs the recurrence over all T steps of block (b, c0). kRecordOnly (the backward's replay) skips the
+// outputs and instead records `history` (T x kHistoryRows x W).
+template <bool kRecordOnly, typename scalar_t>
+void scan_block(const Inputs<scalar_t>& in, int64_t b, int64_t c0, scalar_t* y, scalar_t* state_out,
+                scalar_t* history) {
+  constexpr int W = kLanes<scalar_t>;
+  const int64_t T = in.T, C = in.C, n = std::min<int64_t>(W, C - c0);
+  alignas(64) scalar_t aa[W], bb[W], pp[W], lw[W], u[W], kt[W], vt[W], yt[W], d[2 * W], ex[2 * W];
+  const scalar_t* s = in.state + b * 3 * C + c0;
+  load<W>(aa, s, n, scalar_t(0));
+  load<W>(bb, s + C, n, scalar_t(1));  // bb = 1 keeps the padding lanes' denominators positive
+  load<W>(pp, s + 2 * C, n, scalar_t(0));
+  load_constants<W>(in, c0, n, lw, u);
+
+  for (int64_t t = 0; t < T; ++t) {
+    const int64_t offset = (b * T + t) * C + c0;
+    load<W>(kt, in.k + offset, n, scalar_t(0));
+    load<W>(vt, in.v + offset, n, scalar_t(0));
+    for (int i = 0; i < W; ++i) {
+      d[i] = pp[i] - (u[i] + kt[i]);
+      d[W + i] = pp[i] + lw[i] - kt[i];
+    }
+    exp_neg_abs<2 * W>(ex, d);
+    if constexpr (kRecordOnly) {  // the reverse scan reads these instead of recomputing the exps
+      scalar_t* h = history + t * kHistoryRows * W;
+      for (int i = 0; i < W; ++i) {
+        h[i] = aa[i];
+        h[W + i] = bb[i];
+        h[2 * W + i] = pp[i];
+        h[3 * W + i] = ex[i];
+        h[4 * W + i] = ex[W + i];
+      }
+    } else {
+      for (int i = 0; i < W; ++i) {  // output: shift by max(pp, u + k)
+        const bool shift_k = d[i] < 0;
+        const scalar_t e1 = shift_k ? ex[i] : scalar_t(1), e2 = shift_k ? scalar_t(1) : ex[i];
+        yt[i] = (e1 * aa[i] + e2 * vt[i]) / (e1 * bb[i] + e2);
+      }
+      store<W>(y + offset, yt, n);
+    }
+    for (int i = 0; i < W; ++i) {  // state update: shift by max(pp + lw, k)
+      // A NaN d takes the second branch, whose exp(NaN) factor carries the NaN into aa and bb.
+      const bool shift_k = d[W + i] < 0;
+      const scalar_t f1 = shift_k ? ex[W + i] : scalar_t(1), f2 = shift_k ? scalar_t(1) : ex[W + i];
+      aa[i] = f1 * aa[i] + f2 * vt[i];
+      bb[i] = f1 * bb[i] + f2;
+      pp[i] = shift_k ? kt[i] : pp[i] + lw[i];
+    }
+  }
+  if constexpr (!kRecordOnly) {
+    scalar_t* so = state_out + b * 3 * C + c0;
+    store<W>(so, aa, n);
+    store<W>(so + C, bb, n);
+    store<W>(so + 2 * C, pp, n);
+  }
+}
+
+template <typename scalar_t>
+struct Grads {  // contiguous incoming gradients and outgoing gradient buffers of one backward call
+  const scalar_t* gy;
+  const scalar_t* gstate;  // (B,3,C): gradient w.r.t. the final state
+  scalar_t* gk;
+  scalar_t* gv;
+  scalar_t* gstate0;  // (B,3,C): gradient w.r.t. the initial state
+  scalar_t* glw;      // (B,C) per-row partial sums of d loss / d lw, reduced over B afterwards
+  scalar_t* gu;       // (B,C) per-row partial sums of d loss / d u
+};
+
+// The exact adjoint of scan_block's recurrence for block (b, c0), walking time backwards over the
+// replayed states. Why the output's max-shift contributes no gradient: y is invariant to the shift q
+// (d y / d q = 0), so only the state update's shift choice routes gradient (to pp + lw or to k).
+template <typename scalar_t>
+void backward_block(const Inputs<scalar_t>& in, const Grads<scalar_t>& g, int64_t b, int64_t c0,
+                    scalar_t* history) {
+  constexpr int W = kLanes<scalar_t>;
+  const int64_t T = in.T, C = in.C, n = std::min<int64_t>(W, C - c0);
+  scan_block<true>(in, b, c0, static_cast<scalar_t*>(nullptr), static_cast<scalar_t*>(nullptr), history);
+
+  alignas(64) scalar_t lw[W], u[W], kt[W], vt[W], gyt[W], gkt[W], gvt[W], d[2 * W];
+  alignas(64) scalar_t gaa[W], gbb[W], gpp[W], glw[W], gu[W];
+  load_constants<W>(in, c0, n, lw, u);
+  const scalar_t* gs = g.gstate + b * 3 * C + c0;
+  load<W>(gaa, gs, n, scalar_t(0));
+  load<W>(gbb, gs + C, n, scalar_t(0));
+  load<W>(gpp, gs + 2 * C, n, scalar_t(0));
+  for (int i = 0; i < W; ++i) glw[i] = gu[i] = 0;
+
+  for (int64_t t = T - 1; t >= 0; --t) {
+    const int64_t offset = (b * T + t) * C + c0;
+    load<W>(kt, in.k + offset, n, scalar_t(0));
+    load<W>(vt, in.v + offset, n, scalar_t(0));
+    load<W>(gyt, g.gy + offset, n, scalar_t(0));
+    const scalar_t* aa = history + t * kHistoryRows * W;
+    const scalar_t* bb = aa + W;
+    const scalar_t* pp = aa + 2 * W;
+    const scalar_t* ex = aa + 3 * W;  // exp(-|d|) of the output shift, then of the state shift
+    for (int i = 0; i < W; ++i) {
+      d[i] = pp[i] - (u[i] + kt[i]);
+      d[W + i] = pp[i] + lw[i] - kt[i];
+    }
+    for (int i = 0; i < W; ++i) {
+      // Output y = (e1 aa + e2 v) / (e1 bb + e2).
+      const bool out_k = d[i] < 0;
+      const scalar_t e1 = out_k ? ex[i] : scalar_t(1), e2 = out_k ? scalar_t(1) : ex[i];
+      const scalar_t inv_den = scalar_t(1) / (e1 * bb[i] + e2);
+      const scalar_t y = (e1 * aa[i] + e2 * vt[i]) * inv_den;
+      const scalar_t gn = gyt[i] * inv_den;     // d loss / d numerator
+      const scalar_t guk = gn * e2 * (vt[i] - y);  // d loss / d (u + k) through y
+      // State update aa' = f1 aa + f2 v, bb' = f1 bb + f2, pp' = max(pp + lw, k).
+      const bool state_k = d[W + i] < 0;
+      const scalar_t f1 = state_k ? ex[W + i] : scalar_t(1), f2 = state_k ? scalar_t(1) : ex[W + i];
+      const scalar_t via_f1 = (gaa[i] * aa[i] + gbb[i] * bb[i]) * f1;  // d loss / d (pp + lw) through f1
+      const scalar_t via_f2 = (gaa[i] * vt[i] + gbb[i]) * f2;          // d loss / d k through f2
+      // The shift q = pp' takes gpp' minus what f1 and f2 (both exp(. - q)) give back; it goes to the max.
+      const scalar_t g_pplw = state_k ? via_f1 : gpp[i] - via_f2;
+      const scalar_t g_k_state = state_k ? gpp[i] - via_f1 : via_f2;
+      gkt[i] = guk + g_k_state;
+      gvt[i] = gn * e2 + gaa[i] * f2;
+      gaa[i] = gn * e1 + gaa[i] * f1;
+      gbb[i] = gbb[i] * f1 - gn * y * e1;
+      gpp[i] = g_pplw - guk;  // y's shift-invariance: d y / d pp = -d y / d (u + k)
+      glw[i] += g_pplw;
+      gu[i] += guk;
+    }
+    store<W>(g.gk + offset, gkt, n);
+    store<W>(g.gv + offset, gvt, n);
+  }
+  scalar_t* gs0 = g.gstate0 + b * 3 * C + c0;
+  store<W>(gs0, gaa, n);
+  store<W>(gs0 + C, gbb, n);
+  store<W>(gs0 + 2 * C, gpp, n);
+  store<W>(g.glw + b * C + c0, glw, n);
+  store<W>(g.gu + b * C + c0, gu, n);
+}
+
+void check_inputs(const char* op, const at::Tensor& k, const at::Tensor& v, const at::Tensor& w,
+                  const at::Tensor& u, const at::Tensor& state) {
+  TORCH_CHECK(k.dim() == 3, op, ": k must be (B,T,C), got ", k.sizes());
+  const int64_t B = k.size(0), C = k.size(2);
+  TORCH_CHECK(v.sizes() == k.sizes(), op, ": v must be (B,T,C) like k ", k.sizes(), ", got ", v.sizes());
+  TORCH_CHECK(w.dim() == 1 && w.size(0) == C, op, ": w must be (C,) = (", C, "), got ", w.sizes());
+  TORCH_CHECK(u.dim() == 1 && u.size(0) == C, op, ": u must be (C,) = (", C, "), got ", u.sizes());
+  TORCH_CHECK(state.dim() == 3 && state.size(0) == B && state.size(1) == 3 && state.size(2) == C, op,
+              ": state must be (B,3,C) = (", B, ", 3, ", C, "), got ", state.sizes());
+  TORCH_CHECK(k.scalar_type() == at::kFloat || k.scalar_type() == at::kDouble, op,
+              ": the kernel takes float32 or float64 tensors, got ", k.scalar_type());
+  const std::pair<const char*, const at::Tensor*> named[] = {{"k", &k}, {"v", &v}, {"w", &w}, {"u", &u},
+                                                             {"state", &state}};
+  for (const auto& [name, t] : named) {
+    TORCH_CHECK(t->device().is_cpu(), op, ": ", name, " must be a CPU tensor, got ", t->device());
+    TORCH_CHECK(t->scalar_type() == k.scalar_type(), op, ": ", name, " has dtype ", t->scalar_type(),
+                " but k has ", k.scalar_type());
+  }
+}
+
+template <typename scalar_t>
+Inputs<scalar_t> inputs_of(const at::Tensor& k, const at::Tensor& v, const at::Tensor& w, const at::Tensor& u,
+                           const at::Tensor& state) {
+  return {k.data_ptr<scalar_t>(), v.data_ptr<scalar_t>(), w.data_ptr<scalar_t>(), u.data_ptr<scalar_t>(),
+          state.data_ptr<scalar_t>(), k.size(0), k.size(1), k.size(2)};
+}
+
+int num_threads_for(int64_t elements) {
+  return elements >= kMinParallelElements ? std::max(1, at::get_num_threads()) : 1;
+}
+
+template <typename scalar_t>
+void forward_all(const Inputs<scalar_t>& in, scalar_t* y, scalar_t* state_out) {
+  constexpr int W = kLanes<scalar_t>;
+  const int64_t blocks = (in.C + W - 1) / W;
+  const int threads = num_threads_for(in.B * in.T * in.C);
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
+  for (int64_t item = 0; item < in.B * blocks; ++item) {
+    scan_block<false>(in, item / blocks, (item % blocks) * W, y, state_out, static_cast<scalar_t*>(nullptr));
+  }
+}
+
+// g.glw and g.gu receive per-row partials; gw and gu (C) their sums over the batch.
+template <typename scalar_t>
+void backward_all(const Inputs<scalar_t>& in, const Grads<scalar_t>& g, scalar_t* gw, scalar_t* gu) {
+  constexpr int W = kLanes<scalar_t>;
+  const int64_t B = in.B, C = in.C, blocks = (C + W - 1) / W;
+  const int threads = num_threads_for(B * in.T * C);
+#pragma omp parallel num_threads(threads) if (threads > 1)
+  {
+    std::vector<scalar_t> history(static_cast<size_t>(in.T) * kHistoryRows * W);  // one per thread, reused per block
+#pragma omp for schedule(static)
+    for (int64_t item = 0; item < B * blocks; ++item) {
+      backward_block(in, g, item / blocks, (item % blocks) * W, history.data());
+    }
+  }
+  // Row 0, then row 1, ...: a fixed order, so gw and gu do not depend on how rows were spread over threads
+  // (at::sum may split a reduction differently for different thread counts).
+  for (int64_t c = 0; c < C; ++c) gw[c] = gu[c] = 0;
+  for (int64_t b = 0; b < B; ++b) {
+    for (int64_t c = 0; c < C; ++c) {
+      gw[c] += g.glw[b * C + c];
+      gu[c] += g.gu[b * C + c];
+    }
+  }
+  for (int64_t c = 0; c < C; ++c) gw[c] *= -std::exp(in.w[c]);  // d lw / d w = -exp(w) (lw = -exp(w))
+}
+
+}  // namespace
+
+std::tuple<at::Tensor, at::Tensor> wkv4_forward(const at::Tensor& k_in, const at::Tensor& v_in,
+                                                const at::Tensor& w_in, const at::Tensor& u_in,
+                                                const at::Tensor& state_in) {
+  check_inputs("wkv4_forward", k_in, v_in, w_in, u_in, state_in);
+  const at::Tensor k = k_in.contiguous(), v = v_in.contiguous(), w = w_in.contiguous(), u = u_in.contiguous(),
+                   state = state_in.contiguous();
+  at::Tensor y = at::empty_like(v, at::MemoryFormat::Contiguous);
+  at::Tensor state_out = at::empty_like(state, at::MemoryFormat::Contiguous);
+  const int64_t B = k.size(0), T = k.size(1), C = k.size(2);
+  if (T == 0) state_out.copy_(state);
+  if (T == 0 || B == 0 || C == 0) return {y, state_out};
+
+  AT_DISPATCH_FLOATING_TYPES(k.scalar_type(), "wkv4_forward", [&] {
+    forward_all(inputs_of<scalar_t>(k, v, w, u, state), y.data_ptr<scalar_t>(), state_out.data_ptr<scalar_t>());
+  });
+  return {y, state_out};
+}
+
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> wkv4_backward(
-    const at::Tensor& k, const at::Tensor& v, const at::Tensor& w, const at::Tensor& u, const at::Tensor& state,
-    const at::Tensor& grad_y, const at::Tensor& grad_state) {
-  TORCH_CHECK(false, "wkv4 not implemented yet");
+    const at::Tensor& k_in, const at::Tensor& v_in, const at::Tensor& w_in, const at::Tensor& u_in,
+    const at::Tensor& state_in, const at::Tensor& grad_y_in, const at::Tensor& grad_state_in) {
+  check_inputs("wkv4_backward", k_in, v_in, w_in, u_in, state_in);
+  TORCH_CHECK(grad_y_in.sizes() == k_in.sizes(), "wkv4_backward: grad_y must be (B,T,C) like k ", k_in.sizes(),
+              ", got ", grad_y_in.sizes());
+  TORCH_CHECK(grad_state_in.sizes() == state_in.sizes(), "wkv4_backward: grad_state must be (B,3,C) like state ",
+              state_in.sizes(), ", got ", grad_state_in.sizes());
+  for (const at::Tensor* t : {&grad_y_in, &grad_state_in}) {
+    TORCH_CHECK(t->device().is_cpu() && t->scalar_type() == k_in.scalar_type(),
+                "wkv4_backward: gradients must be CPU tensors of dtype ", k_in.scalar_type(), ", got ",
+                t->scalar_type(), " on ", t->device());
+  }
+  const at::Tensor k = k_in.contiguous(), v = v_in.contiguous(), w = w_in.contiguous(), u = u_in.contiguous(),
+                   state = state_in.contiguous(), grad_y = grad_y_in.contiguous(),
+                   grad_state = grad_state_in.contiguous();
+  const int64_t B = k.size(0), T = k.size(1), C = k.size(2);
+  at::Tensor gk = at::empty_like(k, at::MemoryFormat::Contiguous);
+  at::Tensor gv = at::empty_like(v, at::MemoryFormat::Contiguous);
+  at::Tensor gstate0 = at::empty_like(state, at::MemoryFormat::Contiguous);
+  if (T == 0 || B == 0 || C == 0) {  // nothing ran: the state passes through unchanged
+    gstate0.copy_(grad_state);
+    return {gk, gv, at::zeros_like(w, at::MemoryFormat::Contiguous), at::zeros_like(u, at::MemoryFormat::Contiguous),
+            gstate0};
+  }
+  // Per-(b, c) partial sums of the shared parameters' gradients (reduced over b by backward_all).
+  at::Tensor glw_rows = at::empty({B, C}, k.options());
+  at::Tensor gu_rows = at::empty({B, C}, k.options());
+  at::Tensor gw = at::empty_like(w, at::MemoryFormat::Contiguous);
+  at::Tensor gu = at::empty_like(u, at::MemoryFormat::Contiguous);
+
+  AT_DISPATCH_FLOATING_TYPES(k.scalar_type(), "wkv4_backward", [&] {
+    const Grads<scalar_t> g{grad_y.data_ptr<scalar_t>(), grad_state.data_ptr<scalar_t>(),
+                            gk.data_ptr<scalar_t>(),     gv.data_ptr<scalar_t>(),
+                            gstate0.data_ptr<scalar_t>(), glw_rows.data_ptr<scalar_t>(),
+                            gu_rows.data_ptr<scalar_t>()};
+    backward_all(inputs_of<scalar_t>(k, v, w, u, state), g, gw.data_ptr<scalar_t>(), gu.data_ptr<scalar_t>());
+  });
+  return {gk, gv, gw, gu, gstate0};
 }
+
 }  // namespace drwkv
