@@ -12,6 +12,7 @@ from typing import Callable
 
 import gymnasium as gym
 import numpy as np
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from drwkv.datasets.sac_actor import SquashedGaussianActor
@@ -67,6 +68,13 @@ def rollout(
         raise ValueError("rollout: give exactly one of episodes= or min_steps=")
     if (episodes is not None and episodes <= 0) or (min_steps is not None and min_steps <= 0):
         raise ValueError(f"rollout: episodes/min_steps must be positive, got {episodes}/{min_steps}")
+    # One BLAS thread: the actor's products are tiny, and OpenBLAS's threads on a busy machine turn
+    # a 60 us product into milliseconds of spinning.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _rollout(make_env, actor, seed, episodes, min_steps, sample, batch, progress, description)
+
+
+def _rollout(make_env, actor, seed, episodes, min_steps, sample, batch, progress, description) -> RolloutResult:
     started = time.perf_counter()
     envs = [make_env() for _ in range(batch)]
     finished: dict[int, dict] = {}

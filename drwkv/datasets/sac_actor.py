@@ -26,6 +26,12 @@ class SquashedGaussianActor:
     action_low: np.ndarray
     action_high: np.ndarray
 
+    def __post_init__(self) -> None:
+        # float64 copies made once: mixing float32 weights into float64 products would cast every call.
+        layers = [*self.hidden, self.mean, self.log_std]
+        object.__setattr__(self, "_layers64", [(w.astype(np.float64).T.copy(), b.astype(np.float64))
+                                               for w, b in layers])
+
     @property
     def obs_dim(self) -> int:
         return int(self.hidden[0][0].shape[1])
@@ -43,10 +49,11 @@ class SquashedGaussianActor:
         x = np.asarray(observations, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.obs_dim:
             raise ValueError(f"actor: observations must be (B, {self.obs_dim}), got {x.shape}")
-        for weight, bias in self.hidden:
-            x = np.maximum(x @ weight.T + bias, 0.0)
-        mean = x @ self.mean[0].T + self.mean[1]
-        log_std = np.clip(x @ self.log_std[0].T + self.log_std[1], LOG_STD_MIN, LOG_STD_MAX)
+        *hidden, (mean_w, mean_b), (std_w, std_b) = self._layers64
+        for weight_t, bias in hidden:
+            x = np.maximum(x @ weight_t + bias, 0.0)
+        mean = x @ mean_w + mean_b
+        log_std = np.clip(x @ std_w + std_b, LOG_STD_MIN, LOG_STD_MAX)
         return mean, np.exp(log_std)
 
     def act(self, observations: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
