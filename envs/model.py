@@ -110,16 +110,17 @@ def build_mjcf(valve: int) -> str:
   <asset>
     <texture name="grid" type="2d" builtin="checker" rgb1="0.82 0.84 0.86" rgb2="0.72 0.74 0.77"
              width="256" height="256"/>
-    <material name="table" texture="grid" texrepeat="6 6"/>
+    <material name="table" texture="grid" texrepeat="16 16"/>
     <texture name="sky" type="skybox" builtin="gradient" rgb1="0.55 0.65 0.8" rgb2="0.95 0.95 0.97"
              width="64" height="64"/>
     {meshes}
   </asset>
   <worldbody>
     <light pos="0.3 -0.4 0.9" dir="-0.3 0.4 -0.9" diffuse="0.6 0.6 0.6" castshadow="true"/>
-    <camera name="main" pos="0 -0.5 0.4" xyaxes="1 0 0 0 0.44 0.898" fovy="45"/>
+    <camera name="main" pos="0 -0.3 0.45" xyaxes="1 0 0 0 0.7296 0.684" fovy="50"/>
+    <camera name="side" pos="0 -0.5 0.4" xyaxes="1 0 0 0 0.44 0.898" fovy="45"/>
     <camera name="top" pos="0 0 0.75" xyaxes="1 0 0 0 1 0" fovy="30"/>
-    <geom class="visual" name="table" type="plane" size="0.35 0.35 0.01" material="table"/>
+    <geom class="visual" name="table" type="plane" size="1 1 0.01" material="table"/>
     <geom class="visual" name="valve_base" type="cylinder" size="0.05 0.006" pos="0 0 0.006" rgba="0.3 0.3 0.3 1"/>
     <geom class="visual" name="valve_post" type="cylinder" size="0.012 {post_top / 2:.6g}"
           pos="0 0 {post_top / 2:.6g}" rgba="0.5 0.5 0.5 1"/>
