@@ -1,0 +1,19 @@
+"""Fixtures shared by the test modules."""
+import zlib
+
+import pytest
+import torch
+
+
+@pytest.fixture
+def gen(request) -> torch.Generator:
+    """A CPU generator seeded from the test's id: reproducible inputs, different for every test."""
+    return torch.Generator().manual_seed(zlib.crc32(request.node.nodeid.encode()))
+
+
+@pytest.fixture
+def restore_num_threads():
+    """Puts torch's intra-op thread count back after a test that changes it."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
