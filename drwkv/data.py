@@ -91,6 +91,9 @@ def locomotion_dataset(env: str, level: str, steps: int | None = None, seed: int
                                                   progress=progress), force, progress)
 
 
+TABLE_HEADER = "| dataset | transitions | episodes | mean return | max return | build time |\n|---|---|---|---|---|---|"
+
+
 def _row(dataset: TrajectoryDataset) -> str:
     s = dataset.summary()
     seconds = dataset.metadata.extra.get("build_seconds")
@@ -168,7 +171,7 @@ def _run(args) -> int:
         rows = [_row(dclaw_dataset(v, episodes, args.seed, args.cache_dir, args.policy_dir, force=args.force,
                                    progress=True, batch=args.batch)) for v in valves]
         print(f"{len(valves)} valve(s) ready in {time.perf_counter() - started:.1f} s")
-        print("| dataset | transitions | episodes | mean return | max return | build time |\n|---|---|---|---|---|---|")
+        print(TABLE_HEADER)
         print("\n".join(rows))
     elif args.command == "locomotion":
         steps = args.steps or locomotion_steps(args.env, args.level, args.paper, args.policy_dir)
@@ -187,8 +190,10 @@ def _run(args) -> int:
         folder = cache_dir(args.cache_dir) / "datasets"
         files = sorted(folder.glob("*.hdf5")) if folder.is_dir() else []
         print(f"cached datasets in {folder}:" + ("" if files else " none"))
+        if files:
+            print(TABLE_HEADER)
         for path in files:
-            print(" ", path.name)
+            print(_row(read_d4rl(path)), path.name)
     return 0
 
 

@@ -63,9 +63,14 @@ def actor_from_sb3(model) -> SquashedGaussianActor:
 def evaluate(key: str, actor: SquashedGaussianActor, episodes: int, seed: int = EVAL_SEED,
              quick: bool = False) -> dict:
     """Seeded evaluation of an actor: its mode (deterministic), samples from its distribution (what the
-    datasets hold) and, as the normalisation floor, a uniform random policy. ``quick``: the mode only."""
+    datasets hold) and, as the normalisation floor, a uniform random policy (skipped when ``quick``).
+
+    ``success_rate`` at the top is the lower of the two modes' rates. The D'Claw Fixed task has no
+    randomness of its own, so the mode's episodes are all the same episode; the sampled episodes differ
+    by their action noise, and a policy counts as successful only if both succeed.
+    """
     report = {"episodes": episodes, "seed": seed}
-    for mode, sample in (("deterministic", False),) if quick else (("deterministic", False), ("sampled", True)):
+    for mode, sample in (("deterministic", False), ("sampled", True)):
         result = rollout(lambda: make_env(key), actor, seed=seed, episodes=episodes, sample=sample,
                          batch=min(episodes, 16))
         entry = {
@@ -78,6 +83,8 @@ def evaluate(key: str, actor: SquashedGaussianActor, episodes: int, seed: int = 
         if result.successes is not None:
             entry["success_rate"] = float(result.successes.mean())
         report[mode] = entry
+    if "success_rate" in report["deterministic"]:
+        report["success_rate"] = min(report["deterministic"]["success_rate"], report["sampled"]["success_rate"])
     if quick:
         return report
     randoms = random_returns(key, episodes, seed)
@@ -137,7 +144,9 @@ def _callbacks(args, workdir: Path, progress: dict):
         def snapshot(self) -> None:
             """Actors along the run, for medium-replay style datasets."""
             actor = actor_from_sb3(self.model)
-            quick = evaluate(args.env, actor, episodes=args.quick_eval_episodes, quick=True)["deterministic"]
+            quick = evaluate(args.env, actor, episodes=args.quick_eval_episodes, quick=True)
+            quick = {"return_mean": quick["deterministic"]["return_mean"],
+                     "sampled_return_mean": quick["sampled"]["return_mean"]}
             path = workdir / "snapshots" / f"step{self.model.num_timesteps:08d}.npz"
             actor.save(path)
             progress.setdefault("snapshots", []).append(
@@ -147,12 +156,15 @@ def _callbacks(args, workdir: Path, progress: dict):
         def check_stop(self) -> bool:
             quick = evaluate(args.env, actor_from_sb3(self.model), episodes=args.quick_eval_episodes,
                              quick=True)
-            det = quick["deterministic"]
-            progress.setdefault("evaluations", []).append({"steps": int(self.model.num_timesteps), **det})
-            tqdm.write(f"eval @ {self.model.num_timesteps}: return {det['return_mean']:.1f}"
-                       + (f", success {det['success_rate']:.2f}" if "success_rate" in det else ""))
-            if args.stop_success is not None and det.get("success_rate", -1) >= args.stop_success:
-                self.stop_reason = f"success {det['success_rate']:.2f} >= {args.stop_success}"
+            det, success = quick["deterministic"], quick.get("success_rate")
+            progress.setdefault("evaluations", []).append(
+                {"steps": int(self.model.num_timesteps), "return_mean": det["return_mean"],
+                 "sampled_return_mean": quick["sampled"]["return_mean"], "success_rate": success})
+            tqdm.write(f"eval @ {self.model.num_timesteps}: return {det['return_mean']:.1f} (sampled "
+                       f"{quick['sampled']['return_mean']:.1f})"
+                       + ("" if success is None else f", success {success:.2f}"))
+            if args.stop_success is not None and success is not None and success >= args.stop_success:
+                self.stop_reason = f"success {success:.2f} >= {args.stop_success}"
             if args.stop_return is not None and det["return_mean"] >= args.stop_return:
                 self.stop_reason = f"return {det['return_mean']:.1f} >= {args.stop_return}"
             if self.stop_reason:
@@ -192,22 +204,31 @@ def train(args) -> dict:
             train_freq=args.train_freq, gradient_steps=args.gradient_steps,
             policy_kwargs={"net_arch": list(args.net)},
         )
-    callback = _callbacks(args, workdir, progress)
-    remaining = args.steps - model.num_timesteps
-    if remaining > 0 and not progress.get("stopped"):
-        started_steps = model.num_timesteps
-        started = time.perf_counter()
-        model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False)
-        rate = (model.num_timesteps - started_steps) / (time.perf_counter() - started)
-        progress["last_session_steps_per_second"] = rate
-        if not progress.get("stopped"):
-            callback.checkpoint()
+    out_dir = Path(args.out_dir)
+    while True:
+        remaining = args.steps - model.num_timesteps
+        if remaining > 0 and not progress.get("stopped"):
+            callback = _callbacks(args, workdir, progress)
+            started_steps, started = model.num_timesteps, time.perf_counter()
+            model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False)
+            progress["last_session_steps_per_second"] = (
+                (model.num_timesteps - started_steps) / (time.perf_counter() - started))
+            if not progress.get("stopped"):
+                callback.checkpoint()
+        actor = actor_from_sb3(model)
+        print(f"evaluating {args.name} over {args.eval_episodes} seeded episodes ...", flush=True)
+        evaluation = evaluate(args.env, actor, episodes=args.eval_episodes)
+        success = evaluation.get("success_rate")
+        # A quick evaluation can stop training by luck; the full one must confirm it, or training goes on.
+        if (args.target_success is None or success is None or success >= args.target_success
+                or model.num_timesteps >= args.steps):
+            break
+        print(f"{args.name}: success {success:.2%} over {args.eval_episodes} episodes is below "
+              f"--target-success {args.target_success}; training on", flush=True)
+        progress.setdefault("rejected_stops", []).append({**progress.pop("stopped", {}), "final_success": success})
     env.close()
 
-    actor = actor_from_sb3(model)
-    out_dir = Path(args.out_dir)
     actor_path = actor.save(policy_path(args.name, out_dir))
-    print(f"evaluating {actor_path} over {args.eval_episodes} seeded episodes ...", flush=True)
     report = {
         "name": args.name,
         "env": args.env,
@@ -221,8 +242,9 @@ def train(args) -> dict:
         "train_steps": int(model.num_timesteps),
         "train_seconds": round(progress["train_seconds"], 1),
         "stopped_early": progress.get("stopped"),
+        "stops_rejected_by_final_evaluation": progress.get("rejected_stops", []),
         "evaluations_during_training": progress.get("evaluations", []),
-        "evaluation": evaluate(args.env, actor, episodes=args.eval_episodes),
+        "evaluation": evaluation,
         "actor_file": actor_path.name,
         "actor_sha256": actor.fingerprint(),
         "command": command,
@@ -238,9 +260,9 @@ def train(args) -> dict:
             report["snapshots"].append({**snap, "policy": snap_name})
     json_path = out_dir / f"{args.name}.json"
     json_path.write_text(json.dumps(report, indent=1) + "\n")
-    det = report["evaluation"]["deterministic"]
+    det, success = report["evaluation"]["deterministic"], report["evaluation"].get("success_rate")
     print(f"{args.name}: {args.eval_episodes} episodes, return {det['return_mean']:.1f} +- {det['return_std']:.1f}"
-          + (f", success {det['success_rate']:.2%}" if "success_rate" in det else "")
+          + ("" if success is None else f", success {success:.2%}")
           + f" -> {json_path}", flush=True)
     return report
 
@@ -264,6 +286,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--min-steps", type=int, default=0, help="no early stop before this many steps")
     t.add_argument("--stop-success", type=float, help="stop when quick-eval success reaches this")
     t.add_argument("--stop-return", type=float, help="stop when quick-eval mean return reaches this")
+    t.add_argument("--target-success", type=float,
+                   help="with --stop-success: the final evaluation must reach this, else training goes on "
+                        "(default 0.9)")
     t.add_argument("--snapshot-every", type=int, default=0, help="save actors along the run (medium-replay)")
     t.add_argument("--export-snapshots", action="store_true", help="commit-ready copies of the snapshots")
     t.add_argument("--learning-rate", type=float, default=3e-4)
@@ -295,6 +320,8 @@ def main(argv: list[str] | None = None) -> int:
         args.buffer_size = args.buffer_size or args.steps
         if args.stop_success is None and args.stop_return is None:
             args.eval_every = 0
+        if args.stop_success is not None and args.target_success is None:
+            args.target_success = 0.9
         train(args)
     elif args.command == "evaluate":
         name = args.name or args.env
@@ -303,8 +330,8 @@ def main(argv: list[str] | None = None) -> int:
     elif args.command == "list":
         for path in sorted(POLICY_DIR.glob("*.json")):
             report = json.loads(path.read_text())
-            det = report["evaluation"]["deterministic"]
-            success = f"success {det['success_rate']:.0%}" if "success_rate" in det else ""
+            det, rate = report["evaluation"]["deterministic"], report["evaluation"].get("success_rate")
+            success = "" if rate is None else f"success {rate:.0%}"
             print(f"{report['name']:>24}  {report['env_id']:<28} steps {report['train_steps']:>7}  "
                   f"return {det['return_mean']:9.1f}  {success}")
     return 0
