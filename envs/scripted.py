@@ -28,6 +28,7 @@ GAIT = (
     (0, -0.9, 0.9),
 )
 MAX_SWEEP = 0.45  # rad of abduction either side, inside the joint range of +-0.48
+_SWEEPING = (3, 4)  # the gait steps that push the valve round
 
 
 def joint_action(finger_pose) -> np.ndarray:
@@ -48,7 +49,9 @@ class ScriptedTurner:
 
     Call ``reset()`` at the start of each episode, then ``policy(obs)`` for each step's action.
     ``gain`` scales a cycle's sweep (rad of abduction per rad of error), clipped to
-    [``min_sweep``, ``MAX_SWEEP``].
+    [``min_sweep``, ``MAX_SWEEP``]. A simple baseline, not an expert: it ends about half of the
+    random-task episodes within 0.1 rad (52 of 100, seeds 1000..1009 per valve: T0 10/10, T3 and T6 0/10,
+    whose prongs or corners it tends to land on top of, where friction 0.2 gives little grip).
     """
 
     def __init__(self, gain: float = 0.3, min_sweep: float = 0.1, tolerance: float = 0.08):
@@ -61,10 +64,12 @@ class ScriptedTurner:
 
     def __call__(self, obs) -> np.ndarray:
         error = float(obs[20])
-        lifted = GAIT[self._phase][1] <= -0.9  # fingers are out of the valve's way
-        if abs(error) < self.tolerance and lifted:
-            self._phase = 0
-            return joint_action(RESET_POSE)
+        if abs(error) < self.tolerance:
+            if GAIT[self._phase][1] <= -0.9:  # fingers are out of the valve's way: let go
+                self._phase = 0
+                return joint_action(RESET_POSE)
+            if self._phase in _SWEEPING:  # close enough mid-sweep: stop pushing, lift out
+                self._phase = _SWEEPING[-1] + 1
         if self._phase == 0:
             self._sweep = float(np.sign(error) * np.clip(self.gain * abs(error), self.min_sweep, MAX_SWEEP))
         action = gait_action(self._phase, self._sweep)
