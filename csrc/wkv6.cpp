@@ -14,6 +14,7 @@
 namespace drwkv {
 namespace {
 
+using wkv56::AlignedBuffer;
 using wkv56::Inputs;
 
 // Below this many state-element updates (pairs * T * N * N) a call runs on the calling thread: the
@@ -104,13 +105,13 @@ std::tuple<at::Tensor, at::Tensor> forward(const char* op, const at::Tensor& r_,
     dispatch_head_size(N, [&](auto nc) {
       constexpr int NC = decltype(nc)::value;
       for_each_pair(
-          B * H, B * H * T * N * N, [&] { return std::vector<scalar_t>(2 * N); },
-          [&](int64_t p, std::vector<scalar_t>& scratch) {
+          B * H, B * H * T * N * N, [&] { return AlignedBuffer<scalar_t>(2 * AlignedBuffer<scalar_t>::round_up(N)); },
+          [&](int64_t p, AlignedBuffer<scalar_t>& scratch) {
             const int64_t b = p / H, h = p % H;
             scalar_t* S = sp + p * N * N;
             std::copy(in.state + p * N * N, in.state + (p + 1) * N * N, S);
             wkv56::forward_pair<scalar_t, NC, PER_TOKEN_DECAY>(in, b, h, yp, S, scratch.data(),
-                                                               scratch.data() + N);
+                                                               scratch.data() + AlignedBuffer<scalar_t>::round_up(N));
           });
     });
   });
@@ -160,12 +161,11 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
     dispatch_head_size(N, [&](auto nc) {
       constexpr int NC = decltype(nc)::value;
       for_each_pair(
-          B * H, 3 * B * H * T * N * N, [&] { return std::vector<scalar_t>(N * N + T * N + 4 * N); },
-          [&](int64_t p, std::vector<scalar_t>& buf) {
+          B * H, 3 * B * H * T * N * N,
+          [&] { return AlignedBuffer<scalar_t>(wkv56::Scratch<scalar_t>::size(T, N)); },
+          [&](int64_t p, AlignedBuffer<scalar_t>& buf) {
             const int64_t b = p / H, h = p % H;
-            scalar_t* base = buf.data();
-            wkv56::Scratch<scalar_t> sc{base, base + N * N, base + N * N + T * N, base + N * N + T * N + N,
-                                        base + N * N + T * N + 2 * N, base + N * N + T * N + 3 * N};
+            const auto sc = wkv56::Scratch<scalar_t>::carve(buf.data(), T, N);
             wkv56::Grads<scalar_t> g{drp, dkp, dvp, PER_TOKEN_DECAY ? dwp : dwp + p * N, dup + p * N,
                                      dsp + p * N * N};
             wkv56::backward_pair<scalar_t, NC, PER_TOKEN_DECAY>(in, gyp, b, h, g, sc);

@@ -10,8 +10,11 @@
 
 #include <Eigen/Core>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
+#include <new>
 
 namespace drwkv {
 namespace wkv56 {
@@ -50,6 +53,55 @@ inline int64_t token_offset(int64_t b, int64_t t, int64_t h, int64_t T, int64_t 
   return ((b * T + t) * H + h) * N;
 }
 
+// SIMD vectors as GCC/Clang vector extensions: the compiler maps them onto the widest registers of the
+// target (-march=native), and for a compile-time head size a whole row of the state, of y or of v
+// lives in a few registers. Only used when the head size is a small multiple of the vector width.
+#if defined(__AVX512F__)
+constexpr int kVecBytes = 64;
+#elif defined(__AVX__)
+constexpr int kVecBytes = 32;
+#else
+constexpr int kVecBytes = 16;
+#endif
+
+template <typename scalar_t>
+struct Simd {
+  typedef scalar_t vec __attribute__((vector_size(kVecBytes)));
+  static constexpr int lanes = kVecBytes / int(sizeof(scalar_t));
+  static inline vec load(const scalar_t* p) {
+    vec x;
+    __builtin_memcpy(&x, p, sizeof(vec));
+    return x;
+  }
+  static inline void store(scalar_t* p, vec x) { __builtin_memcpy(p, &x, sizeof(vec)); }
+  static inline vec splat(scalar_t a) { return vec{} + a; }
+  // Sum of the lanes as a tree: add the upper half onto the lower half until one lane is left
+  // (log2(lanes) register-wide adds instead of lanes scalar ones).
+  static inline scalar_t sum(vec x) { return half_sum<kVecBytes>(x); }
+
+ private:
+  template <int Bytes>
+  struct Part {
+    typedef scalar_t type __attribute__((vector_size(Bytes)));
+  };
+  template <int Bytes>
+  static inline scalar_t half_sum(typename Part<Bytes>::type x) {
+    if constexpr (Bytes == int(sizeof(scalar_t))) {
+      return x[0];
+    } else {
+      typename Part<Bytes / 2>::type lo, hi;
+      __builtin_memcpy(&lo, &x, Bytes / 2);
+      __builtin_memcpy(&hi, reinterpret_cast<const char*>(&x) + Bytes / 2, Bytes / 2);
+      return half_sum<Bytes / 2>(lo + hi);
+    }
+  }
+};
+
+// Head sizes that get the register-blocked loops: NC a multiple of the vector width with at most 8
+// vectors per row (more would spill registers).
+template <typename scalar_t, int NC>
+constexpr bool kRegisterRows = NC > 0 && NC % Simd<scalar_t>::lanes == 0 && NC / Simd<scalar_t>::lanes <= 8;
+
 // Forward scan of pair (b, h). S holds the initial state on entry and the final state on exit.
 // Scratch: ew, d of N each.
 template <typename scalar_t, int NC, bool PER_TOKEN_DECAY>
@@ -69,6 +121,28 @@ void forward_pair(const Inputs<scalar_t>& in, int64_t b, int64_t h, scalar_t* __
     // The bonus term sum_i r[i] u[i] k[i] v[j] is one scalar times v.
     scalar_t ruk = 0;
     for (int64_t i = 0; i < N; ++i) ruk += r[i] * u[i] * k[i];
+    if constexpr (kRegisterRows<scalar_t, NC>) {
+      // y and v stay in registers for the whole pass over S.
+      using V = Simd<scalar_t>;
+      constexpr int NV = NC / V::lanes;
+      typename V::vec vv[NV], yv[NV];
+      for (int c = 0; c < NV; ++c) {
+        vv[c] = V::load(v + c * V::lanes);
+        yv[c] = vv[c] * ruk;
+      }
+      for (int64_t i = 0; i < N; ++i) {
+        const typename V::vec ri = V::splat(r[i]), ki = V::splat(k[i]), di = V::splat(d[i]);
+        scalar_t* row = S + i * N;
+#pragma GCC unroll 8
+        for (int c = 0; c < NV; ++c) {
+          const typename V::vec x = V::load(row + c * V::lanes);
+          yv[c] += ri * x;
+          V::store(row + c * V::lanes, di * x + ki * vv[c]);
+        }
+      }
+      for (int c = 0; c < NV; ++c) V::store(yt + c * V::lanes, yv[c]);
+      continue;
+    }
     for (int64_t j = 0; j < N; ++j) yt[j] = ruk * v[j];
     // One pass over S: read the old row into y, write the decayed and updated row.
     for (int64_t i = 0; i < N; ++i) {
@@ -97,7 +171,34 @@ struct Grads {
   scalar_t* D;
 };
 
-// Per-thread scratch: ST (N*N, the recomputed state, transposed), dq (T*N), and 4 vectors of N.
+// A zero-initialised, 64-byte aligned array: Eigen's vectorised exp peels scalar iterations (libm calls)
+// until its destination is aligned, so per-step buffers must start on a cache line.
+template <typename scalar_t>
+class AlignedBuffer {
+ public:
+  explicit AlignedBuffer(int64_t n) : size_(round_up(n)) {
+    data_ = static_cast<scalar_t*>(std::aligned_alloc(64, std::max<int64_t>(size_, 1) * sizeof(scalar_t)));
+    if (data_ == nullptr) throw std::bad_alloc();
+    std::fill(data_, data_ + size_, scalar_t(0));
+  }
+  AlignedBuffer(AlignedBuffer&& other) noexcept : data_(other.data_), size_(other.size_) { other.data_ = nullptr; }
+  AlignedBuffer(const AlignedBuffer&) = delete;
+  AlignedBuffer& operator=(const AlignedBuffer&) = delete;
+  ~AlignedBuffer() { std::free(data_); }
+  scalar_t* data() const { return data_; }
+  // Sizes rounded up to whole cache lines, so that consecutive pieces of one buffer stay aligned.
+  static int64_t round_up(int64_t n) {
+    constexpr int64_t line = 64 / sizeof(scalar_t);
+    return (n + line - 1) / line * line;
+  }
+
+ private:
+  scalar_t* data_;
+  int64_t size_;
+};
+
+// Per-thread scratch of the backward: ST (N*N, the recomputed state, transposed), dq (T*N), and four
+// vectors of N, carved out of one aligned buffer.
 template <typename scalar_t>
 struct Scratch {
   scalar_t* ST;
@@ -106,6 +207,16 @@ struct Scratch {
   scalar_t* d;
   scalar_t* acc;
   scalar_t* dwsum;
+
+  static int64_t size(int64_t T, int64_t N) {
+    using A = AlignedBuffer<scalar_t>;
+    return A::round_up(N * N) + A::round_up(T * N) + 4 * A::round_up(N);
+  }
+  static Scratch carve(scalar_t* base, int64_t T, int64_t N) {
+    using A = AlignedBuffer<scalar_t>;
+    const int64_t nn = A::round_up(N * N), tn = A::round_up(T * N), n = A::round_up(N);
+    return {base, base + nn, base + nn + tn, base + nn + tn + n, base + nn + tn + 2 * n, base + nn + tn + 3 * n};
+  }
 };
 
 // Backward of pair (b, h), with g = dL/dy and, on entry, D = dL/dS_final.
@@ -146,15 +257,38 @@ void backward_pair(const Inputs<scalar_t>& in, const scalar_t* __restrict gy, in
     if (PER_TOKEN_DECAY) decay_factors(in.w + off, ew, d, N);
     scalar_t vg = 0;
     for (int64_t j = 0; j < N; ++j) vg += v[j] * g[j];
-    for (int64_t i = 0; i < N; ++i) q[i] = 0;
-    for (int64_t j = 0; j < N; ++j) {
-      const scalar_t gj = g[j], vj = v[j];
-      scalar_t* __restrict col = ST + j * N;  // S[:, j]
+    if constexpr (kRegisterRows<scalar_t, NC>) {
+      // dq, d and k stay in registers for the whole pass over S^T.
+      using V = Simd<scalar_t>;
+      constexpr int NV = NC / V::lanes;
+      typename V::vec qv[NV], dv[NV], kv[NV];
+      for (int c = 0; c < NV; ++c) {
+        qv[c] = typename V::vec{};
+        dv[c] = V::load(d + c * V::lanes);
+        kv[c] = V::load(k + c * V::lanes);
+      }
+      for (int64_t j = 0; j < N; ++j) {
+        const typename V::vec gj = V::splat(g[j]), vj = V::splat(v[j]);
+        scalar_t* col = ST + j * N;
+#pragma GCC unroll 8
+        for (int c = 0; c < NV; ++c) {
+          const typename V::vec x = V::load(col + c * V::lanes);
+          qv[c] += gj * x;
+          V::store(col + c * V::lanes, dv[c] * x + vj * kv[c]);
+        }
+      }
+      for (int c = 0; c < NV; ++c) V::store(q + c * V::lanes, qv[c]);
+    } else {
+      for (int64_t i = 0; i < N; ++i) q[i] = 0;
+      for (int64_t j = 0; j < N; ++j) {
+        const scalar_t gj = g[j], vj = v[j];
+        scalar_t* __restrict col = ST + j * N;  // S[:, j]
 #pragma omp simd
-      for (int64_t i = 0; i < N; ++i) {
-        const scalar_t s = col[i];
-        q[i] += gj * s;
-        col[i] = d[i] * s + vj * k[i];
+        for (int64_t i = 0; i < N; ++i) {
+          const scalar_t s = col[i];
+          q[i] += gj * s;
+          col[i] = d[i] * s + vj * k[i];
+        }
       }
     }
     scalar_t* __restrict dr = out.dr + off;
@@ -186,17 +320,41 @@ void backward_pair(const Inputs<scalar_t>& in, const scalar_t* __restrict gy, in
     for (int64_t i = 0; i < N; ++i) ruk += u[i] * r[i] * k[i];
     scalar_t* __restrict dv = out.dv + off;
     scalar_t* __restrict dk = out.dk + off;
-    for (int64_t j = 0; j < N; ++j) dv[j] = ruk * g[j];
+    using V = Simd<scalar_t>;
+    constexpr int NV = kRegisterRows<scalar_t, NC> ? NC / V::lanes : 1;
+    typename V::vec vv[NV], gv[NV], dvv[NV];  // used by the register-blocked path only
+    if constexpr (kRegisterRows<scalar_t, NC>) {
+      for (int c = 0; c < NV; ++c) {
+        vv[c] = V::load(v + c * V::lanes);
+        gv[c] = V::load(g + c * V::lanes);
+        dvv[c] = gv[c] * ruk;
+      }
+    } else {
+      for (int64_t j = 0; j < N; ++j) dv[j] = ruk * g[j];
+    }
     for (int64_t i = 0; i < N; ++i) {
       const scalar_t ri = r[i], ki = k[i], di = d[i];
       scalar_t* __restrict row = D + i * N;
       scalar_t dkv = 0;  // (D_t v_t)[i]
+      if constexpr (kRegisterRows<scalar_t, NC>) {
+        const typename V::vec rs = V::splat(ri), ks = V::splat(ki), ds = V::splat(di);
+        typename V::vec a = typename V::vec{};
+#pragma GCC unroll 8
+        for (int c = 0; c < NV; ++c) {
+          const typename V::vec x = V::load(row + c * V::lanes);
+          a += x * vv[c];
+          dvv[c] += ks * x;
+          V::store(row + c * V::lanes, ds * x + rs * gv[c]);
+        }
+        dkv = V::sum(a);
+      } else {
 #pragma omp simd reduction(+ : dkv)
-      for (int64_t j = 0; j < N; ++j) {
-        const scalar_t x = row[j];
-        dkv += x * v[j];
-        dv[j] += ki * x;
-        row[j] = di * x + ri * g[j];
+        for (int64_t j = 0; j < N; ++j) {
+          const scalar_t x = row[j];
+          dkv += x * v[j];
+          dv[j] += ki * x;
+          row[j] = di * x + ri * g[j];
+        }
       }
       dk[i] = u[i] * ri * vg + dkv;
       const scalar_t dlog = acc[i] - ki * dkv;
@@ -206,6 +364,8 @@ void backward_pair(const Inputs<scalar_t>& in, const scalar_t* __restrict gy, in
       else
         dwsum[i] += dlog;
     }
+    if constexpr (kRegisterRows<scalar_t, NC>)
+      for (int c = 0; c < NV; ++c) V::store(dv + c * V::lanes, dvv[c]);
   }
   if (!PER_TOKEN_DECAY)
     for (int64_t i = 0; i < N; ++i) out.dw[i] = -ew[i] * dwsum[i];
