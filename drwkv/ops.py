@@ -36,6 +36,8 @@ def _check_tensors(op: str, named: dict) -> torch.dtype:
             raise TypeError(f"{op}: {name} must be a torch.Tensor, got {type(t).__name__}")
         if t.device.type != "cpu":
             raise ValueError(f"{op}: {name} must be a CPU tensor (drwkv has CPU kernels only), got {t.device}")
+        if t.layout != torch.strided:  # sparse or mkldnn tensors would reach no kernel at all
+            raise TypeError(f"{op}: {name} must be a dense (strided) tensor, got layout {t.layout}")
         if t.dtype not in _KERNEL_DTYPES and t.dtype not in _UPCAST_DTYPES:
             raise TypeError(
                 f"{op}: {name} must be float32, float64, float16 or bfloat16, got {t.dtype}"
