@@ -20,6 +20,16 @@ SMALL = dict(embed_dim=32, n_layers=2, n_heads=2, head_size=16, mix_lora_rank=8,
 RWKV_KINDS = [k for k in KINDS if k != "dt"]
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    # Tiny tensors: threading only adds synchronisation, and on a shared machine OpenMP threads that
+    # wait for a busy core make these tests several times slower.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def small_model(kind, seed=0, dtype=torch.float64, perturb=True, **overrides):
     torch.manual_seed(seed)
     model = make_model(kind, STATE_DIM, ACT_DIM, **{**SMALL, **overrides}).to(dtype).eval()
@@ -75,7 +85,7 @@ def test_dt_window_step_equals_the_parallel_forward_on_the_last_k_steps():
     # and beyond the first K steps the window differs from the full-history cache (it really forgets)
     full, _ = step_through(model, states, actions, rtg, timesteps)
     assert (full[:, K:] - stepped[:, K:]).abs().max() > 1e-6
-    assert state.numel() == 2 * (3 * K - 3) * SMALL["embed_dim"]
+    assert state.numel() == 2 * 3 * K * SMALL["embed_dim"]  # 3K - 1 window tokens + the pending action
 
 
 @pytest.mark.parametrize("kind", RWKV_KINDS)
@@ -85,8 +95,9 @@ def test_rwkv_state_has_a_fixed_size_and_dt_cache_grows(kind):
     long = step_through(model, *episode(batch=1, steps=11))[1]
     assert short.numel() == long.numel()
     dt = small_model("dt")
-    assert step_through(dt, *episode(batch=1, steps=2))[1].backbone.length == 6
-    assert step_through(dt, *episode(batch=1, steps=11))[1].backbone.length == 33
+    # every token is cached, but the last action's: it waits to be fed with the next step's tokens
+    assert step_through(dt, *episode(batch=1, steps=2))[1].backbone.length == 5
+    assert step_through(dt, *episode(batch=1, steps=11))[1].backbone.length == 32
 
 
 @pytest.mark.parametrize("kind", RWKV_KINDS)

@@ -39,19 +39,24 @@ class InferenceState:
     """What ``step``/``push_action`` carry between calls.
 
     ``backbone``: the RWKV per-layer states (fixed size) or DT's cache/window; ``timesteps``: the
-    timestep of the step whose action is pending (the action token needs its timestep embedding).
+    timestep of the step whose action is awaited (the action token needs its timestep embedding);
+    ``pending``: the embedded action token a_t, fed to the backbone together with R_{t+1}, s_{t+1} by the
+    next ``step`` - one backbone call per action instead of two, the same result.
     DT's cache is updated in place; always continue with the state a call returns.
     """
 
     backbone: Any
     timesteps: torch.Tensor | None = None
     awaiting_action: bool = False
+    pending: torch.Tensor | None = None
 
     def numel(self) -> int:
-        """Number of numbers held by the backbone state (fixed for RWKV, growing for a DT cache)."""
+        """Number of numbers held (fixed for Decision-RWKV, growing with the history for a DT cache)."""
         if isinstance(self.backbone, list):
-            return sum(t.numel() for layer in self.backbone for t in layer)
-        return self.backbone.numel()
+            held = sum(t.numel() for layer in self.backbone for t in layer)
+        else:
+            held = self.backbone.numel()
+        return held + (0 if self.pending is None else self.pending.numel())
 
 
 class DecisionModel(nn.Module):
@@ -102,6 +107,8 @@ class DecisionModel(nn.Module):
             )
         _check_timesteps(timesteps)
         tokens = self.embedding.return_and_state(returns_to_go.view(B, 1), states, timesteps)
+        if state.pending is not None:
+            tokens = torch.cat([state.pending, tokens], dim=1)
         out, backbone = self.backbone.step(tokens, state.backbone)
         return self.head(out[:, -1]), InferenceState(backbone, timesteps, awaiting_action=True)
 
@@ -115,9 +122,7 @@ class DecisionModel(nn.Module):
                 f"push_action: actions must be (B, {self.config.act_dim}) with B={state.timesteps.shape[0]}, "
                 f"got {tuple(actions.shape)}"
             )
-        _, backbone = self.backbone.step(self.embedding.action(actions, state.timesteps), state.backbone,
-                                         need_output=False)
-        return InferenceState(backbone)
+        return InferenceState(state.backbone, pending=self.embedding.action(actions, state.timesteps))
 
     # ------------------------------------------------------------------------------------------------
     # Checkpoints

@@ -266,7 +266,7 @@ class RWKVBackbone(nn.Module):
         zeros = lambda: torch.zeros(batch, C, dtype=dtype, device=device)  # noqa: E731
         return [(zeros(), wkv(), zeros()) for _ in range(c.n_layers)]
 
-    def step(self, x, state, need_output: bool = True):
+    def step(self, x, state):
         """Feeds tokens x (B,T,C) from ``state`` (None = zero state); returns (outputs, new state)."""
         new_state = []
         for layer, block in enumerate(self.blocks):

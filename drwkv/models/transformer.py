@@ -47,8 +47,8 @@ class KVCache:
 
 
 class TokenWindow:
-    """The embedded tokens of the last ``steps`` steps (at most 3*steps - 1 tokens while an action is
-    being predicted: the window's own last action is not yet known)."""
+    """The embedded tokens of the last ``steps`` steps up to the newest state token (3*steps - 1 tokens
+    once full: the window's own last action is not known when its action is predicted)."""
 
     def __init__(self, steps: int, batch: int, embed_dim: int, dtype, device):
         if steps < 1:
@@ -138,12 +138,10 @@ class TransformerBackbone(nn.Module):
             return KVCache(c.n_layers, batch, c.n_heads, c.embed_dim // c.n_heads, dtype, device)
         return TokenWindow(window, batch, c.embed_dim, dtype, device)
 
-    def step(self, x, state, need_output: bool = True):
-        """Feeds the next tokens x (B,T,C); returns (outputs (B,T,C) or None, state)."""
+    def step(self, x, state):
+        """Feeds the next tokens x (B,T,C); returns (their outputs (B,T,C), state)."""
         if isinstance(state, TokenWindow):
-            if not need_output:  # an action token: remember it, leave room for the next R, s
-                state.append(x, keep=3 * state.steps - 3)
-                return None, state
+            # The window ends at s_t: R_{t-K+1} .. s_t, the K-step window without its unknown a_t.
             return self(state.append(x, keep=3 * state.steps - 1))[:, -x.shape[1] :], state
         for layer, block in enumerate(self.blocks):
             x = block.step(x, state, layer)

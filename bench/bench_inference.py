@@ -1,0 +1,262 @@
+"""Per-action inference latency (batch 1) and peak memory against the length of the history kept.
+
+Methods (default model size: embedding 128, 3 layers; Decision-RWKV head size 64):
+
+    drwkv4-step, drwkv5-step, drwkv6-step   recurrent step: fixed-size state, O(1) per action
+    dt-cache                                Decision Transformer with a key/value cache: O(history)
+    dt-window                               DT re-run over the last K=20 steps (CORL's evaluation): O(K^2)
+    dt-full                                 DT recomputing its full history each action: O(history^2)
+    drwkv6-parallel                         Decision-RWKV6 recomputing its full history in parallel: O(history)
+
+Every (method, history) point runs in a fresh Python process, which builds the model, fills the history
+the way deployment would (the recurrent methods step through it action by action; the recompute methods
+just hold the trajectory), times the next actions, and reports its peak resident set size
+(``getrusage(RUSAGE_SELF).ru_maxrss``: what the OS gave the process, not an allocator counter).
+
+    nice -n 10 python bench/bench_inference.py            # all points -> bench/results/inference.{csv,png,md}
+    python bench/bench_inference.py --lengths 10 100 --methods drwkv6-step dt-window
+
+Latency is the median wall-clock time of one action (step + push_action for the recurrent methods, one
+forward for the recompute methods); CPU time of the process is recorded too, as a check on how much a
+busy machine inflated the wall clock. The DT full recompute is quadratic: at long histories it is timed
+with few repetitions (``repeats`` in the CSV), never extrapolated.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+METHODS = ["drwkv4-step", "drwkv5-step", "drwkv6-step", "dt-cache", "dt-window", "dt-full", "drwkv6-parallel"]
+LENGTHS = [10, 30, 100, 300, 1000, 3000, 10000]
+STATE_DIM, ACT_DIM, WINDOW = 17, 6, 20  # HalfCheetah-sized observations and actions; CORL's K
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+# ----------------------------------------------------------------------------------------------------
+# One point, in its own process
+# ----------------------------------------------------------------------------------------------------
+def run_point(method: str, history: int, threads: int, timed_actions: int, budget_s: float) -> dict:
+    import resource
+
+    import torch
+
+    from drwkv.models import make_model
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    kind = method.split("-")[0]
+    model = make_model(kind, STATE_DIM, ACT_DIM).eval()
+    rss_model_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+    def observation(t):
+        g = torch.Generator().manual_seed(t)
+        return torch.randn(1, STATE_DIM, generator=g), torch.randn(1, generator=g), torch.tensor([t])
+
+    wall, cpu, state_numel = [], [], 0
+    if method.endswith(("-step", "-cache", "-window")):
+        state = model.initial_state(1, window=WINDOW if method == "dt-window" else None)
+        for t in range(history):
+            obs, rtg, timestep = observation(t)
+            action, state = model.step(state, rtg, obs, timestep)
+            state = model.push_action(state, action)
+        state_numel = state.numel()
+        # Time the action that follows exactly `history` steps, repeatedly: Decision-RWKV states are
+        # values (step returns a new one), DT's cache/window are rewound to the filled history.
+        rewind = _rewinder(state.backbone)
+        obs, rtg, timestep = observation(history)
+        for _ in range(timed_actions):
+            rewind()
+            w0, c0 = time.perf_counter(), time.thread_time()
+            action, after = model.step(state, rtg, obs, timestep)
+            model.push_action(after, action)
+            wall.append(time.perf_counter() - w0)
+            cpu.append(time.thread_time() - c0)
+    else:  # recompute the whole history (the current step included) for every action
+        g = torch.Generator().manual_seed(0)
+        states = torch.randn(1, history, STATE_DIM, generator=g)
+        actions = torch.rand(1, history, ACT_DIM, generator=g) * 2 - 1
+        actions[:, -1] = 0  # the action being predicted is not known yet
+        rtg = torch.randn(1, history, generator=g)
+        timesteps = torch.arange(history).unsqueeze(0)
+        with torch.inference_mode():
+            model(states[:, :2], actions[:, :2], rtg[:, :2], timesteps[:, :2])  # warm-up
+            start = time.perf_counter()
+            while not wall or (len(wall) < timed_actions and time.perf_counter() - start < budget_s):
+                w0, c0 = time.perf_counter(), time.thread_time()
+                model(states, actions, rtg, timesteps)[:, -1]
+                wall.append(time.perf_counter() - w0)
+                cpu.append(time.thread_time() - c0)
+    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {
+        "method": method,
+        "history_steps": history,
+        "tokens": 3 * history,
+        "latency_ms": 1e3 * _median(wall),
+        "latency_p90_ms": 1e3 * _quantile(wall, 0.9),
+        "cpu_ms": 1e3 * _median(cpu) if threads == 1 else float("nan"),
+        "repeats": len(wall),
+        "peak_rss_mb": peak_kb / 1024,
+        "model_rss_mb": rss_model_kb / 1024,
+        "state_numel": state_numel,
+        "threads": threads,
+    }
+
+
+def _rewinder(backbone_state):
+    from drwkv.models.transformer import KVCache, TokenWindow
+
+    if isinstance(backbone_state, KVCache):
+        length = backbone_state.length  # later tokens are written past it and simply forgotten
+
+        def rewind():
+            backbone_state.length = length
+    elif isinstance(backbone_state, TokenWindow):
+        tokens = backbone_state.tokens  # appending replaces the tensor, never writes into it
+
+        def rewind():
+            backbone_state.tokens = tokens
+    else:
+
+        def rewind():
+            pass
+
+    return rewind
+
+
+def _median(xs):
+    return _quantile(xs, 0.5)
+
+
+def _quantile(xs, q):
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q * len(xs)))]
+
+
+# ----------------------------------------------------------------------------------------------------
+# The sweep: one subprocess per point, then CSV, plot, markdown table and the targets
+# ----------------------------------------------------------------------------------------------------
+def sweep(args) -> list[dict]:
+    env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
+    rows = []
+    for method in args.methods:
+        for history in args.lengths:
+            command = [sys.executable, __file__, "--point", method, str(history), "--threads", str(args.threads),
+                       "--timed-actions", str(args.timed_actions), "--budget", str(args.budget)]
+            done = subprocess.run(command, env=env, capture_output=True, text=True)
+            if done.returncode:
+                raise RuntimeError(f"{method} @ {history} failed:\n{done.stderr}")
+            row = json.loads(done.stdout.strip().splitlines()[-1])
+            rows.append(row)
+            print(f"{method:16s} {history:6d} steps  {row['latency_ms']:10.3f} ms/action  "
+                  f"(cpu {row['cpu_ms']:.3f}, n={row['repeats']})  peak RSS {row['peak_rss_mb']:7.1f} MB", flush=True)
+    return rows
+
+
+def write_csv(rows, path):
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def plot(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_t, ax_m) = plt.subplots(1, 2, figsize=(12, 4.6))
+    for method in dict.fromkeys(r["method"] for r in rows):
+        pts = [r for r in rows if r["method"] == method]
+        x = [r["history_steps"] for r in pts]
+        style = "--" if method in ("dt-full", "drwkv6-parallel") else "-"
+        ax_t.plot(x, [r["latency_ms"] for r in pts], style, marker="o", label=method)
+        ax_m.plot(x, [r["peak_rss_mb"] for r in pts], style, marker="o", label=method)
+    for ax in (ax_t, ax_m):
+        ax.set_xscale("log")
+        ax.set_xlabel("history kept (steps; 3 tokens each)")
+        ax.grid(True, which="both", alpha=0.3)
+    ax_t.set_yscale("log")
+    ax_t.set_ylabel("latency per action, batch 1 (ms)")
+    ax_m.set_ylabel("peak RSS of a fresh process (MB)")
+    ax_t.legend(fontsize=8)
+    fig.suptitle(f"Inference per action, embedding 128, 3 layers, {rows[0]['threads']} thread(s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def targets(rows) -> list[tuple[str, bool, str]]:
+    """The issue's targets, as ratios of numbers measured in this run."""
+    at = {(r["method"], r["history_steps"]): r for r in rows}
+    out = []
+    lengths = sorted({r["history_steps"] for r in rows})
+    lo, hi = lengths[0], lengths[-1]
+    for kind in ("drwkv4", "drwkv5", "drwkv6"):
+        m = f"{kind}-step"
+        if (m, lo) in at and (m, hi) in at:
+            ratio = at[(m, hi)]["latency_ms"] / at[(m, lo)]["latency_ms"]
+            mem = at[(m, hi)]["peak_rss_mb"] - at[(m, lo)]["peak_rss_mb"]
+            out.append((f"{m}: latency at {hi} steps / at {lo} steps <= 1.2", ratio <= 1.2, f"{ratio:.2f}x"))
+            out.append((f"{m}: peak RSS flat ({lo} -> {hi} steps, within 5 MB)", abs(mem) <= 5, f"{mem:+.1f} MB"))
+    if ("dt-full", 1000) in at:
+        for kind in ("drwkv4", "drwkv5", "drwkv6"):
+            if (f"{kind}-step", 1000) in at:
+                ratio = at[("dt-full", 1000)]["latency_ms"] / at[(f"{kind}-step", 1000)]["latency_ms"]
+                out.append((f"dt-full / {kind}-step at 1000 steps >= 20", ratio >= 20, f"{ratio:.0f}x"))
+    common = [h for h in lengths if ("drwkv6-step", h) in at and ("dt-window", h) in at]
+    if common:
+        ratios = [at[("drwkv6-step", h)]["latency_ms"] / at[("dt-window", h)]["latency_ms"] for h in common]
+        worst = max(ratios)
+        out.append(("drwkv6-step no slower than dt-window (every history length)", worst <= 1.0,
+                    f"drwkv6/dt-window = {min(ratios):.2f} .. {worst:.2f}"))
+    return out
+
+
+def markdown(rows) -> str:
+    lengths = sorted({r["history_steps"] for r in rows})
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    at = {(r["method"], r["history_steps"]): r for r in rows}
+    head = "| method | " + " | ".join(f"{h:,}" for h in lengths) + " |"
+    rule = "|---|" + "---:|" * len(lengths)
+    lines = ["Latency per action (ms, median; history in steps):", "", head, rule]
+    for m in methods:
+        lines.append(f"| {m} | " + " | ".join(f"{at[(m, h)]['latency_ms']:.3g}" if (m, h) in at else "" for h in lengths) + " |")
+    lines += ["", "Peak RSS of the process (MB):", "", head, rule]
+    for m in methods:
+        lines.append(f"| {m} | " + " | ".join(f"{at[(m, h)]['peak_rss_mb']:.0f}" if (m, h) in at else "" for h in lengths) + " |")
+    lines += ["", "Targets:", ""]
+    lines += [f"- {'met' if ok else 'MISSED'}: {name}: {value}" for name, ok, value in targets(rows)]
+    return "\n".join(lines) + "\n"
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--methods", nargs="+", default=METHODS, choices=METHODS)
+    parser.add_argument("--lengths", nargs="+", type=int, default=LENGTHS)
+    parser.add_argument("--threads", type=int, default=1, help="torch/OpenMP threads (batch-1 inference: 1)")
+    parser.add_argument("--timed-actions", type=int, default=200, help="actions timed per point (at most)")
+    parser.add_argument("--budget", type=float, default=10.0, help="seconds per recompute point (>= 1 action)")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--point", nargs=2, metavar=("METHOD", "HISTORY"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.point:
+        method, history = args.point
+        print(json.dumps(run_point(method, int(history), args.threads, args.timed_actions, args.budget)))
+        return
+    rows = sweep(args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_csv(rows, args.out / "inference.csv")
+    plot(rows, args.out / "inference.png")
+    text = markdown(rows)
+    (args.out / "inference.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
