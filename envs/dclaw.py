@@ -169,8 +169,7 @@ class DClawTurnEnv(gym.Env):
         return self._observation()
 
     def step(self, action):
-        a = self._check_action(action)
-        np.clip(a, -1.0, 1.0, out=a)
+        a = np.clip(self._check_action(action), -1.0, 1.0)  # a new array: the caller's action stays as it was
         target = self._ctrl_mid + a * self._ctrl_half
         # The speed bound limits how far the commanded position may move in one control step.
         np.clip(target, self._target_ctrl - self._max_delta, self._target_ctrl + self._max_delta, out=target)

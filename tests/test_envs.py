@@ -408,8 +408,10 @@ def test_action_maps_to_joint_ranges_with_speed_bound(fixed_envs):
     for _ in range(10):
         env.step(np.ones(9, dtype=np.float32))
     np.testing.assert_allclose(env.data.ctrl, env.model.actuator_ctrlrange[:, 1])
-    env.step(np.full(9, 5.0))  # out of range but finite: clipped to the action space
+    big = np.full(9, 5.0)
+    env.step(big)  # out of range but finite: clipped to the action space
     np.testing.assert_allclose(env.data.ctrl, env.model.actuator_ctrlrange[:, 1])
+    np.testing.assert_array_equal(big, 5.0)  # the caller's array is not clipped in place
     env.step(np.zeros(9))
     np.testing.assert_allclose(env.data.ctrl, np.maximum(env.model.actuator_ctrlrange[:, 1] - max_delta, 0))
 
