@@ -48,13 +48,12 @@ class DClawTurnEnv(gym.Env):
             raise ValueError(f"DClawTurnEnv: render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not isinstance(episode_steps, int) or episode_steps < 1:
             raise ValueError(f"DClawTurnEnv: episode_steps must be a positive int, got {episode_steps!r}")
-        self.valve = valve
+        self.model = mujoco.MjModel.from_xml_string(claw.build_mjcf(valve))  # validates `valve`
+        self.valve = int(valve)
         self.randomize = bool(randomize)
         self.render_mode = render_mode
         self.episode_steps = episode_steps
         self._width, self._height, self._camera = width, height, camera
-
-        self.model = mujoco.MjModel.from_xml_string(claw.build_mjcf(valve))  # validates `valve`
         self.data = mujoco.MjData(self.model)
         finger_joints = [self.model.joint(f"f{k}_j{j}").id for k in range(3) for j in range(3)]
         if list(self.model.jnt_qposadr[finger_joints]) != list(range(NUM_JOINTS)):

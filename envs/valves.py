@@ -9,6 +9,7 @@ pieces placed in the one valve body; geoms of the same body never collide with e
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 
 NUM_VALVES = 10
@@ -81,8 +82,9 @@ def _star_kites(outer: float, inner: float, points: int, first_angle: float) -> 
 
 def valve_spec(index: int) -> ValveSpec:
     """The MJCF description of valve ``index`` (0..9)."""
-    if not isinstance(index, int) or isinstance(index, bool) or not 0 <= index < NUM_VALVES:
+    if not isinstance(index, numbers.Integral) or isinstance(index, bool) or not 0 <= index < NUM_VALVES:
         raise ValueError(f"valve must be an int in 0..{NUM_VALVES - 1}, got {index!r}")
+    index = int(index)  # numpy integers too
     up = math.pi / 2  # outlines put a vertex on +y, where finger 0 sits
     if index == 0:
         spec = ValveSpec(0, "square knob", "box 91 x 91 x 27 mm", 0.027)

@@ -222,6 +222,7 @@ def test_bad_valve_index():
     for bad in (-1, 10, 2.0, "3", True):
         with pytest.raises(ValueError, match="valve must be an int in 0..9"):
             dclaw.DClawTurnEnv(valve=bad)
+    assert dclaw.DClawTurnEnv(valve=np.int64(4)).valve == 4
 
 
 # --------------------------------------------------------------------------------------------------
