@@ -139,15 +139,15 @@ def build_locomotion(env: str, level: str, steps: int, seed: int = 0, policy_dir
     if level == "medium-replay":
         names = medium_replay_snapshots(env, policy_dir)
         share = max(1, steps // len(names))
-        parts = [_locomotion_part(env, load_policy(n, policy_dir, name), share, seed + i, batch, progress)
-                 for i, n in enumerate(names)]
+        parts = [_locomotion_part(env, load_policy(n, policy_dir, name), share, seed, batch, progress)
+                 for n in names]
         extra = {"parts": [{"policy": p.metadata.name, "transitions": p.num_transitions,
                             "return_mean": float(p.episode_returns.mean())} for p in parts], "seed": seed}
     else:
         medium = load_policy(f"{env}-medium", policy_dir, name)
         expert = load_policy(f"{env}-expert", policy_dir, name)
         parts = [_locomotion_part(env, medium, steps // 2, seed, batch, progress),
-                 _locomotion_part(env, expert, steps // 2, seed + 1, batch, progress)]
+                 _locomotion_part(env, expert, steps // 2, seed, batch, progress)]
         extra = {"parts": [p.metadata.extra for p in parts], "seed": seed}
     return concatenate(parts, DatasetMetadata(
         name=name, env_id=gym_id(env), source=f"drwkv.data: {level} recipe from D4RL",
