@@ -108,10 +108,6 @@ CORL_TARGET_RETURNS = {"halfcheetah": (12_000.0, 6_000.0), "hopper": (3_600.0, 1
                        "walker2d": (5_000.0, 2_500.0)}
 
 
-def _field_types() -> dict[str, Any]:
-    return typing.get_type_hints(TrainConfig)
-
-
 def _parse_bool(text: str) -> bool:
     lowered = text.lower()
     if lowered in ("1", "true", "yes", "on"):
@@ -121,31 +117,35 @@ def _parse_bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
 
 
-def _add_field(parser: argparse.ArgumentParser, f: dataclasses.Field, hint: Any) -> None:
-    flag = "--" + f.name.replace("_", "-")
+def _add_field(parser: argparse.ArgumentParser, name: str, hint: Any) -> None:
+    flag = "--" + name.replace("_", "-")
     origin, args = typing.get_origin(hint), typing.get_args(hint)
     if hint is bool:
         parser.add_argument(flag, type=_parse_bool, metavar="BOOL", default=argparse.SUPPRESS)
     elif origin is tuple:
-        parser.add_argument(flag, type=float, nargs="*", default=argparse.SUPPRESS)
+        item = args[0] if args else float
+        parser.add_argument(flag, type=item, nargs="*", default=argparse.SUPPRESS)
     else:
         base = next((a for a in args if a is not type(None)), hint) if args else hint
         parser.add_argument(flag, type=base, default=argparse.SUPPRESS)
 
 
-def build_parser(description: str) -> argparse.ArgumentParser:
+def build_parser(description: str, config_cls: type = TrainConfig,
+                 presets: dict[str, dict[str, Any]] | None = None) -> argparse.ArgumentParser:
+    """A flag per dataclass field (``--field-name``), plus ``--preset`` and ``--config FILE.json``."""
+    presets = PRESETS if presets is None else presets
     parser = argparse.ArgumentParser(description=description,
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="quick",
+    parser.add_argument("--preset", choices=sorted(presets), default=next(iter(presets)),
                         help="named settings applied before --config and the flags")
-    parser.add_argument("--config", type=Path, help="JSON file of TrainConfig fields")
-    hints = _field_types()
-    for f in dataclasses.fields(TrainConfig):
-        _add_field(parser, f, hints[f.name])
+    parser.add_argument("--config", type=Path, help=f"JSON file of {config_cls.__name__} fields")
+    hints = typing.get_type_hints(config_cls)
+    for f in dataclasses.fields(config_cls):
+        _add_field(parser, f.name, hints[f.name])
     return parser
 
 
-def load_config_file(path: Path) -> dict[str, Any]:
+def load_config_file(path: Path, config_cls: type = TrainConfig) -> dict[str, Any]:
     try:
         values = json.loads(Path(path).read_text())
     except FileNotFoundError:
@@ -153,20 +153,22 @@ def load_config_file(path: Path) -> dict[str, Any]:
     except json.JSONDecodeError as error:
         raise ValueError(f"config file {path} is not valid JSON: {error}") from None
     if not isinstance(values, dict):
-        raise ValueError(f"config file {path} must hold a JSON object of TrainConfig fields")
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
+        raise ValueError(f"config file {path} must hold a JSON object of {config_cls.__name__} fields")
+    known = {f.name for f in dataclasses.fields(config_cls)}
     unknown = sorted(set(values) - known)
     if unknown:
         raise ValueError(f"config file {path}: unknown settings {unknown}; known: {sorted(known)}")
     return values
 
 
-def config_from_args(argv: list[str] | None = None, description: str = "") -> TrainConfig:
+def config_from_args(argv: list[str] | None = None, description: str = "", config_cls: type = TrainConfig,
+                     presets: dict[str, dict[str, Any]] | None = None):
     """Defaults < preset < config file < flags."""
-    args = vars(build_parser(description).parse_args(argv))
-    values: dict[str, Any] = dict(PRESETS[args.pop("preset")])
+    presets = PRESETS if presets is None else presets
+    args = vars(build_parser(description, config_cls, presets).parse_args(argv))
+    values: dict[str, Any] = dict(presets[args.pop("preset")])
     config_file = args.pop("config", None)
     if config_file is not None:
-        values.update(load_config_file(config_file))
+        values.update(load_config_file(config_file, config_cls))
     values.update(args)
-    return TrainConfig(**values)
+    return config_cls(**values)

@@ -37,6 +37,18 @@ class EvalResult:
         return None if self.successes is None else float(self.successes.mean())
 
 
+# Environments are kept between evaluations (building a MuJoCo model costs far more than an episode);
+# every episode starts with reset(seed=...), so reuse changes no result.
+_ENV_POOL: dict[tuple[str, str], list[gym.Env]] = {}
+
+
+def _envs(env_id: str, count: int, env_kwargs: dict | None) -> list[gym.Env]:
+    pool = _ENV_POOL.setdefault((env_id, repr(sorted((env_kwargs or {}).items()))), [])
+    while len(pool) < count:
+        pool.append(gym.make(env_id, **(env_kwargs or {})))
+    return pool[:count]
+
+
 def _success(info: dict) -> bool | None:
     for key in ("success", "is_success"):
         if key in info:
@@ -50,12 +62,12 @@ def evaluate(model, env_id: str, normalizer: StateNormalizer, reward_scale: floa
     """Runs ``episodes`` seeded episodes of ``env_id`` with ``model`` acting recurrently."""
     import drwkv  # noqa: F401  (registers the D'Claw environments)
 
-    envs = [gym.make(env_id, **(env_kwargs or {})) for _ in range(episodes)]
+    envs = _envs(env_id, episodes, env_kwargs)
+    was_training = model.training
     try:
         low = torch.as_tensor(envs[0].action_space.low, dtype=torch.float32)
         high = torch.as_tensor(envs[0].action_space.high, dtype=torch.float32)
         obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]).astype(np.float32)
-        was_training = model.training
         model.eval()
         state = model.initial_state(episodes)
         returns = np.zeros(episodes, np.float64)
@@ -80,10 +92,8 @@ def evaluate(model, env_id: str, normalizer: StateNormalizer, reward_scale: floa
                     active[i] = False
                     successes[i] = _success(info)
             t += 1
-        model.train(was_training)
     finally:
-        for env in envs:
-            env.close()
+        model.train(was_training)
     known = [s for s in successes if s is not None]
     return EvalResult(
         target_return=float(target_return),

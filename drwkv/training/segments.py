@@ -52,6 +52,13 @@ class Batch:
     timesteps: torch.Tensor  # (B, K) int64, step index within the episode
     padding_mask: torch.Tensor  # (B, K) bool, True where the step is real
 
+    @staticmethod
+    def cat(batches: "list[Batch]") -> "Batch":
+        if len(batches) == 1:
+            return batches[0]
+        return Batch(*(torch.cat([getattr(b, f) for b in batches]) for f in
+                       ("states", "actions", "returns_to_go", "timesteps", "padding_mask")))
+
 
 class SegmentSampler:
     """Draws batches of K-step segments from the complete episodes of one or more datasets."""
@@ -91,9 +98,13 @@ class SegmentSampler:
     def num_steps(self) -> int:
         return int(self.episode_lengths.sum())
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+    def draw(self, batch_size: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Episode indices (in proportion to length) and uniform start offsets within them."""
         episodes = rng.choice(len(self.episode_lengths), size=batch_size, p=self.episode_probs)
-        return self.segments(episodes, rng.integers(0, self.episode_lengths[episodes]))
+        return episodes, rng.integers(0, self.episode_lengths[episodes])
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        return self.segments(*self.draw(batch_size, rng))
 
     def segments(self, episodes: np.ndarray, offsets: np.ndarray) -> Batch:
         """The segments starting at step ``offsets[i]`` of episode ``episodes[i]``."""

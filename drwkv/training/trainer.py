@@ -74,6 +74,8 @@ class Trainer:
         self.scheduler = warmup_schedule(self.optimizer, warmup_steps)
         self.rng = np.random.default_rng(seed)
         self.state = TrainerState()
+        # An extra loss term (EWC's penalty in lifelong learning), added to every update's loss.
+        self.regularizer: Callable[[], torch.Tensor] | None = None
 
     # --- one update ----------------------------------------------------------------------------------
     def loss(self, batch: Batch) -> torch.Tensor:
@@ -87,8 +89,9 @@ class Trainer:
         if batch is None:
             batch = self.sampler.sample(self.batch_size, self.rng)
         loss = self.loss(batch)
+        total = loss + self.regularizer() if self.regularizer is not None else loss
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        total.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.grad_clip)
         self.optimizer.step()
         self.scheduler.step()
@@ -131,18 +134,27 @@ class Trainer:
         return payload.get("extra", {})
 
     # --- the loop ------------------------------------------------------------------------------------
+    def reset_optimizer(self, learning_rate: float, weight_decay: float, betas: tuple[float, float],
+                        warmup_steps: int) -> None:
+        """A fresh AdamW and warmup (lifelong learning starts each task this way, as the published code did)."""
+        self.optimizer = make_optimizer(self.model, learning_rate, weight_decay, betas)
+        self.scheduler = warmup_schedule(self.optimizer, warmup_steps)
+
     def train(self, until_step: int, *, log_every: int = 25, on_log: Callable[[int, float, float], None] | None = None,
               every: int = 0, on_every: Callable[[int], None] | None = None, checkpoint_every: int = 0,
               on_checkpoint: Callable[[int], None] | None = None, progress: bool = True,
-              description: str = "training") -> None:
-        """Updates until ``self.state.step == until_step``, calling the hooks on their schedules."""
+              description: str = "training", next_batch: Callable[[], Batch] | None = None) -> None:
+        """Updates until ``self.state.step == until_step``, calling the hooks on their schedules.
+
+        Batches come from ``next_batch`` when given (lifelong learning mixes replay in), else the sampler.
+        """
         bar = tqdm(total=until_step, initial=self.state.step, desc=description, disable=not progress,
                    dynamic_ncols=True)
         losses: list[float] = []
         try:
             while self.state.step < until_step:
                 start = time.perf_counter()
-                losses.append(self.update())
+                losses.append(self.update(next_batch() if next_batch else None))
                 self.state.elapsed_s += time.perf_counter() - start
                 step = self.state.step
                 bar.update(1)

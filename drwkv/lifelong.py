@@ -1,0 +1,300 @@
+"""``python -m drwkv.lifelong``: one model learns the ten D'Claw valves in sequence (the paper's Sec. 5.2).
+
+Strategies, all in this one runner and all on the single-task trainer's machinery:
+- ``replay``: experience replay, mixing ``replay_fraction`` of every batch from a buffer
+  (``--replay-policy fifo`` as the paper describes it, ``per-task-fifo`` as its code did, ``reservoir``);
+- ``finetune``: sequential training with no replay (the forgetting lower bound);
+- ``multitask``: every stage trains on all tasks' data at once (the upper bound);
+- ``ewc``: elastic weight consolidation.
+
+After each task the model is evaluated on every task (``eval_episodes`` seeded episodes each), giving
+the score and success matrices (row: after the i-th task of the order; column: task), the paper's J_LRL
+per stage and LIBERO's transfer metrics. ``--out DIR`` gets results.json, success_matrix.png and
+j_lrl.png; a run resumes from the last finished task.
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from drwkv.models import make_model
+from drwkv.models.config import KINDS
+from drwkv.training.config import config_from_args
+from drwkv.training.datasets import open_dataset
+from drwkv.training.evaluation import evaluate
+from drwkv.training.ewc import EWC
+from drwkv.training.lifelong_metrics import j_lrl, transfer_metrics
+from drwkv.training.replay import POLICIES, ReplayBuffer
+from drwkv.training.segments import Batch, SegmentSampler, StateNormalizer
+from drwkv.training.trainer import CHECKPOINT_NAME, Trainer, write_json
+
+STRATEGIES = ("replay", "finetune", "multitask", "ewc")
+NORMALIZATIONS = ("global", "per-task")
+
+
+@dataclass
+class LifelongConfig:
+    # --- tasks and data ------------------------------------------------------------------------------
+    tasks: tuple[int, ...] = tuple(range(10))  # valve order
+    datasets: tuple[str, ...] = ()  # one per task; () = dclaw-T{k}-expert, built if missing
+    dataset_episodes: int = 100
+    cache_dir: str | None = None
+    normalization: str = "global"  # one normaliser over all tasks; per-task statistics leak the task identity
+    # --- model ---------------------------------------------------------------------------------------
+    kind: str = "drwkv6"
+    embed_dim: int = 128
+    n_layers: int = 3
+    n_heads: int = 1
+    head_size: int = 64
+    dropout: float = 0.1
+    context_len: int = 20
+    max_ep_len: int = 1000
+    # --- learning ------------------------------------------------------------------------------------
+    strategy: str = "replay"
+    replay_policy: str = "fifo"
+    replay_capacity: int = 10_000  # entries (20-step segments) in all, or per task for per-task-fifo
+    replay_fraction: float = 1 / 3  # of every batch (the published code: 32 replayed beside 64 fresh)
+    ewc_strength: float = 100.0
+    ewc_batches: int = 16
+    updates_per_task: int = 1_000
+    batch_size: int = 64
+    learning_rate: float = 8e-4
+    weight_decay: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    warmup_steps: int = 100
+    grad_clip: float = 0.25
+    reward_scale: float = 0.01
+    reset_optimizer: bool = True  # a fresh AdamW and warmup per task, as the published code did
+    # --- evaluation and run --------------------------------------------------------------------------
+    eval_episodes: int = 10
+    eval_seed: int = 1_000_000
+    seed: int = 0
+    out: str | None = None
+    num_threads: int = 0
+    progress: bool = True
+
+    def __post_init__(self):
+        self.tasks = tuple(int(t) for t in self.tasks)
+        self.datasets = tuple(str(d) for d in self.datasets)
+        self.betas = tuple(float(b) for b in self.betas)
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown model kind {self.kind!r}; choose one of {', '.join(KINDS)}")
+        if self.strategy not in STRATEGIES:
+            raise ValueError(f"unknown strategy {self.strategy!r}; choose one of {', '.join(STRATEGIES)}")
+        if self.replay_policy not in POLICIES:
+            raise ValueError(f"unknown replay policy {self.replay_policy!r}; choose one of {', '.join(POLICIES)}")
+        if self.normalization not in NORMALIZATIONS:
+            raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {self.normalization!r}")
+        if not self.tasks or len(set(self.tasks)) != len(self.tasks):
+            raise ValueError(f"tasks must be a non-empty order without repeats, got {self.tasks}")
+        if self.datasets and len(self.datasets) != len(self.tasks):
+            raise ValueError(f"give one dataset per task: {len(self.tasks)} tasks, {len(self.datasets)} datasets")
+        if not 0.0 <= self.replay_fraction < 1.0:
+            raise ValueError(f"replay_fraction must be in [0, 1), got {self.replay_fraction}")
+        for name in ("updates_per_task", "batch_size", "eval_episodes", "replay_capacity", "dataset_episodes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    def run_dir(self) -> Path:
+        if self.out:
+            return Path(self.out)
+        method = f"replay-{self.replay_policy}" if self.strategy == "replay" else self.strategy
+        return Path("runs") / "lifelong" / f"{self.kind}-{method}" / f"seed{self.seed}"
+
+    def dataset_names(self) -> tuple[str, ...]:
+        return self.datasets or tuple(f"dclaw-T{t}-expert" for t in self.tasks)
+
+
+PRESETS = {"default": {}, "smoke": dict(tasks=(0, 1, 2), updates_per_task=50, eval_episodes=2, embed_dim=32,
+                                         n_layers=1, head_size=16, dataset_episodes=20)}
+
+
+class LifelongRun:
+    def __init__(self, config: LifelongConfig):
+        self.config = c = config
+        if c.num_threads:
+            torch.set_num_threads(c.num_threads)
+        self.datasets = [open_dataset(name, c.cache_dir, c.dataset_episodes) for name in c.dataset_names()]
+        dims = {(d.obs_dim, d.act_dim) for d in self.datasets}
+        if len(dims) != 1:
+            raise ValueError(f"the tasks' datasets disagree on (observation, action) sizes: {sorted(dims)}")
+        if c.normalization == "global":
+            shared = StateNormalizer.fit(np.concatenate([d.observations for d in self.datasets]))
+            self.normalizers = [shared] * len(self.datasets)
+        else:
+            self.normalizers = [StateNormalizer.fit(d.observations) for d in self.datasets]
+        self.samplers = [SegmentSampler(d, c.context_len, c.reward_scale, n, max_timestep=c.max_ep_len - 1)
+                         for d, n in zip(self.datasets, self.normalizers)]
+        # The return each task is conditioned on at evaluation: its dataset's best episode.
+        self.targets = [float(d.episode_returns.max()) for d in self.datasets]
+        self.env_ids = [d.metadata.env_id for d in self.datasets]
+        obs_dim, act_dim = dims.pop()
+        torch.manual_seed(c.seed)
+        model = make_model(c.kind, obs_dim, act_dim, embed_dim=c.embed_dim, n_layers=c.n_layers,
+                           n_heads=c.n_heads, head_size=c.head_size, dropout=c.dropout,
+                           context_len=c.context_len, max_ep_len=c.max_ep_len)
+        self.trainer = Trainer(model, self.samplers[0], batch_size=c.batch_size, learning_rate=c.learning_rate,
+                               weight_decay=c.weight_decay, betas=c.betas, warmup_steps=c.warmup_steps,
+                               grad_clip=c.grad_clip, seed=c.seed)
+        self.buffer = ReplayBuffer(c.replay_policy, c.replay_capacity)
+        self.ewc = EWC(model, c.ewc_strength) if c.strategy == "ewc" else None
+        n = len(c.tasks)
+        self.returns = np.full((n, n), np.nan)
+        self.success = np.full((n, n), np.nan)
+        self.stages_done = 0
+
+    # --- batches -------------------------------------------------------------------------------------
+    def _segments(self, refs: list[tuple[int, int, int]]) -> list[Batch]:
+        parts = []
+        for task in sorted({r[0] for r in refs}):
+            chosen = [r for r in refs if r[0] == task]
+            parts.append(self.samplers[task].segments(np.array([r[1] for r in chosen]),
+                                                      np.array([r[2] for r in chosen])))
+        return parts
+
+    def next_batch(self, stage: int) -> Batch:
+        c, rng = self.config, self.trainer.rng
+        if c.strategy == "multitask":
+            # Every task's data at once, each step equally likely (proportional to the tasks' sizes).
+            sizes = np.array([s.num_steps for s in self.samplers], float)
+            counts = rng.multinomial(c.batch_size, sizes / sizes.sum())
+            return Batch.cat([self.samplers[t].sample(int(k), rng) for t, k in enumerate(counts) if k])
+        n_replay = int(round(c.batch_size * c.replay_fraction)) if c.strategy == "replay" and len(self.buffer) else 0
+        episodes, offsets = self.samplers[stage].draw(c.batch_size - n_replay, rng)
+        fresh = self.samplers[stage].segments(episodes, offsets)
+        if c.strategy == "replay":
+            self.buffer.offer(stage, episodes, offsets, rng)
+        return Batch.cat([fresh] + self._segments(self.buffer.sample(n_replay, rng)))
+
+    # --- evaluation ----------------------------------------------------------------------------------
+    def evaluate_all(self, stage: int) -> None:
+        c = self.config
+        for j in range(len(c.tasks)):
+            result = evaluate(self.trainer.model, self.env_ids[j], self.normalizers[j], c.reward_scale,
+                              self.targets[j], c.eval_episodes, c.eval_seed)
+            self.returns[stage, j] = result.return_mean
+            if result.successes is None:
+                raise ValueError(f"environment {self.env_ids[j]} reports no success; lifelong scores need it")
+            self.success[stage, j] = result.success_rate
+
+    # --- checkpoints and results ---------------------------------------------------------------------
+    def save(self, out: Path) -> None:
+        extra = {"stages_done": self.stages_done, "returns": self.returns, "success": self.success,
+                 "buffer": self.buffer.state_dict(), "ewc": self.ewc.state_dict() if self.ewc else None,
+                 "config": asdict(self.config)}
+        self.trainer.save_checkpoint(out / CHECKPOINT_NAME, extra=extra)
+
+    def load(self, out: Path) -> None:
+        extra = self.trainer.load_checkpoint(out / CHECKPOINT_NAME)
+        saved = {k: v for k, v in extra["config"].items() if k not in ("progress", "num_threads", "out",
+                                                                         "cache_dir")}
+        current = {k: v for k, v in asdict(self.config).items() if k in saved}
+        if saved != current:
+            changed = sorted(k for k in saved if saved[k] != current[k])
+            raise ValueError(f"run directory {out} holds a lifelong run with other settings ({changed}); "
+                             "choose another --out or delete it")
+        self.stages_done = int(extra["stages_done"])
+        self.returns, self.success = extra["returns"], extra["success"]
+        self.buffer.load_state_dict(extra["buffer"])
+        if self.ewc and extra["ewc"]:
+            self.ewc.load_state_dict(extra["ewc"])
+            self.trainer.regularizer = self.ewc.penalty
+
+    def results(self) -> dict:
+        done = self.stages_done
+        success, returns = self.success[:done], self.returns[:done]
+        return {
+            "config": asdict(self.config),
+            "task_order": list(self.config.tasks),
+            "env_ids": self.env_ids,
+            "target_returns": self.targets,
+            "stages_done": done,
+            "score_matrix": returns.tolist(),
+            "success_matrix": success.tolist(),
+            "j_lrl": j_lrl(success) if done else [],
+            "mean_success_all_tasks": [float(row.mean()) for row in success],
+            "transfer": transfer_metrics(success[:, :done]) if done else None,
+        }
+
+    def plot(self, out: Path) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        c, done = self.config, self.stages_done
+        labels = [f"T{t}" for t in c.tasks]
+        fig, ax = plt.subplots(figsize=(7, 5.5))
+        image = ax.imshow(self.success[:done], vmin=0, vmax=1, cmap="viridis", aspect="auto")
+        for i in range(done):
+            for j in range(len(labels)):
+                ax.text(j, i, f"{self.success[i, j]:.1f}", ha="center", va="center", fontsize=7,
+                        color="white" if self.success[i, j] < 0.5 else "black")
+        ax.set(xticks=range(len(labels)), xticklabels=labels, yticks=range(done),
+               yticklabels=[f"after {labels[i]}" for i in range(done)], xlabel="evaluated on",
+               title=f"success: {c.kind}, {c.strategy}" + (f" ({c.replay_policy})" if c.strategy == "replay" else ""))
+        fig.colorbar(image, ax=ax, label="success rate")
+        fig.tight_layout()
+        fig.savefig(out / "success_matrix.png", dpi=110)
+        plt.close(fig)
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.plot(range(1, done + 1), j_lrl(self.success[:done]), marker="o", label="J_LRL (tasks seen)")
+        ax.plot(range(1, done + 1), self.success[:done].mean(1), marker="s", label="mean over all tasks")
+        ax.set(xlabel="tasks learned", ylabel="success rate", ylim=(-0.02, 1.02), title="lifelong learning")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / "j_lrl.png", dpi=110)
+        plt.close(fig)
+
+    # --- the loop ------------------------------------------------------------------------------------
+    def run(self) -> dict:
+        c, trainer = self.config, self.trainer
+        out = c.run_dir()
+        out.mkdir(parents=True, exist_ok=True)
+        if (out / CHECKPOINT_NAME).exists():
+            self.load(out)
+            print(f"resuming {out} after {self.stages_done} of {len(c.tasks)} tasks", file=sys.stderr)
+        for stage in range(self.stages_done, len(c.tasks)):
+            if c.reset_optimizer:
+                trainer.reset_optimizer(c.learning_rate, c.weight_decay, c.betas, c.warmup_steps)
+            trainer.train((stage + 1) * c.updates_per_task, next_batch=lambda: self.next_batch(stage),
+                          progress=c.progress, description=f"task {stage + 1}/{len(c.tasks)} (T{c.tasks[stage]})")
+            if c.strategy == "replay":
+                self.buffer.end_task(stage, self.samplers[stage].episode_lengths, trainer.rng)
+            if self.ewc:
+                self.ewc.consolidate(lambda: trainer.loss(self.samplers[stage].sample(c.batch_size, trainer.rng)),
+                                     c.ewc_batches)
+                trainer.regularizer = self.ewc.penalty
+            self.evaluate_all(stage)
+            self.stages_done = stage + 1
+            self.save(out)
+            write_json(out / "results.json", self.results())
+            self.plot(out)
+            if c.progress:
+                print(f"after T{c.tasks[stage]}: J_LRL {j_lrl(self.success[: stage + 1])[-1]:.2f}, "
+                      f"success on all tasks {np.nanmean(self.success[stage]):.2f}", file=sys.stderr)
+        return self.results()
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        config = config_from_args(argv, __doc__.split("\n\n")[0], LifelongConfig, PRESETS)
+        results = LifelongRun(config).run()
+    except (ValueError, FileNotFoundError) as error:
+        print(f"drwkv.lifelong: error: {error}", file=sys.stderr)
+        return 2
+    t = results["transfer"]
+    print(f"J_LRL after the last task: {results['j_lrl'][-1]:.3f}; mean success over all tasks: "
+          f"{results['mean_success_all_tasks'][-1]:.3f}; FWT {t['fwt']:.3f}, NBT "
+          f"{'n/a' if t['nbt'] is None else format(t['nbt'], '.3f')}, AUC {t['auc']:.3f}")
+    print(f"results: {config.run_dir() / 'results.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
