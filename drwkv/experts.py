@@ -195,6 +195,21 @@ def train(args) -> dict:
         model.load_replay_buffer(workdir / "replay_buffer.pkl")
         print(f"resuming {args.name} from {workdir} at step {model.num_timesteps}", flush=True)
         progress.setdefault("commands", []).append(command)
+    elif args.init_from:
+        # Warm start: another run's networks and entropy coefficient, a fresh replay buffer and step count.
+        source = cache_dir(args.cache_dir) / "experts" / f"{args.init_from}-seed{args.seed}" / "model.zip"
+        if not source.is_file():
+            raise SystemExit(f"--init-from {args.init_from}: no checkpoint at {source}")
+        model = SAC.load(source, env=env, device="cpu", buffer_size=args.buffer_size,
+                         learning_starts=args.learning_starts, batch_size=args.batch_size,
+                         train_freq=args.train_freq, gradient_steps=args.gradient_steps)
+        model.num_timesteps = 0
+        model._episode_num = 0
+        progress = {"steps": 0, "train_seconds": 0.0, "commands": [command],
+                    "initialized_from": {"run": args.init_from, "checkpoint": str(source),
+                                         "source_steps": int(json.loads((source.parent / "progress.json")
+                                                                        .read_text())["steps"])}}
+        print(f"{args.name}: starting from {args.init_from}'s networks ({source})", flush=True)
     else:
         progress = {"steps": 0, "train_seconds": 0.0, "commands": [command]}
         model = SAC(
@@ -240,6 +255,7 @@ def train(args) -> dict:
             "train_freq": args.train_freq, "gradient_steps": args.gradient_steps, "net_arch": list(args.net),
         },
         "train_steps": int(model.num_timesteps),
+        "initialized_from": progress.get("initialized_from"),
         "train_seconds": round(progress["train_seconds"], 1),
         "stopped_early": progress.get("stopped"),
         "stops_rejected_by_final_evaluation": progress.get("rejected_stops", []),
@@ -291,6 +307,8 @@ def _parser() -> argparse.ArgumentParser:
                         "(default 0.9)")
     t.add_argument("--snapshot-every", type=int, default=0, help="save actors along the run (medium-replay)")
     t.add_argument("--export-snapshots", action="store_true", help="commit-ready copies of the snapshots")
+    t.add_argument("--init-from", help="start from another run's SAC networks (e.g. dclaw-T0: the valves "
+                   "differ only in shape); fresh replay buffer and step count")
     t.add_argument("--learning-rate", type=float, default=3e-4)
     t.add_argument("--buffer-size", type=int, help="replay capacity (default: --steps, i.e. keep everything; "
                    "SB3 preallocates it and the checkpoint pickles all of it)")

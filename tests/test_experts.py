@@ -52,3 +52,15 @@ def test_tiny_training_run_exports_evaluates_and_resumes(tmp_path):
 def test_unknown_environment_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown environment 'dclaw-T12'"):
         experts.gym_id("dclaw-T12")
+
+
+def test_warm_start_from_another_run(tmp_path, monkeypatch):
+    monkeypatch.setenv("DRWKV_CACHE", str(tmp_path / "cache"))
+    common = ["--out-dir", str(tmp_path / "out"), "--learning-starts", "100", "--batch-size", "32",
+              "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "1"]
+    experts.main(["train", "Pendulum-v1", "--steps", "150", *common])
+    experts.main(["train", "Pendulum-v1", "--name", "warm", "--init-from", "Pendulum-v1", "--steps", "150", *common])
+    report = json.loads((tmp_path / "out" / "warm.json").read_text())
+    assert report["initialized_from"]["run"] == "Pendulum-v1" and report["train_steps"] == 150
+    with pytest.raises(SystemExit, match="--init-from nothing: no checkpoint"):
+        experts.main(["train", "Pendulum-v1", "--name", "cold", "--init-from", "nothing", *common])
