@@ -25,33 +25,35 @@ class TrainConfig:
     dataset_episodes: int = 300  # episodes per built D'Claw dataset when it has to be built
     cache_dir: str | None = None  # default: $DRWKV_CACHE or ~/.cache/drwkv
     # --- model ---------------------------------------------------------------------------------------
+    # The defaults are the embedded quick run (a small model that learns a valve in a minute or two on
+    # 2 cores); the corl and paper presets restore the published sizes.
     kind: str = "drwkv6"
-    embed_dim: int = 128
-    n_layers: int = 3
+    embed_dim: int = 64
+    n_layers: int = 2
     n_heads: int = 1  # DT attention heads
-    head_size: int = 64  # RWKV v5/v6 head size
+    head_size: int = 32  # RWKV v5/v6 head size
     dropout: float = 0.1
     context_len: int = 20  # K: steps per training segment (3K tokens)
     max_ep_len: int = 1000  # rows of the timestep embedding
     # --- optimisation --------------------------------------------------------------------------------
-    updates: int = 1500
+    updates: int = 1000
     batch_size: int = 64
     learning_rate: float = 8e-4
     weight_decay: float = 1e-4
     betas: tuple[float, float] = (0.9, 0.999)
-    warmup_steps: int = 150  # linear learning-rate warmup, then constant (CORL)
+    warmup_steps: int = 100  # linear learning-rate warmup, then constant (CORL)
     grad_clip: float = 0.25
     reward_scale: float = 0.01  # return-to-go is multiplied by this before it enters the model
     normalize_states: bool = True  # by the dataset's mean and std (+1e-6)
     # --- evaluation ----------------------------------------------------------------------------------
     target_returns: tuple[float, ...] = ()  # () = the best episode return in the dataset
-    eval_every: int = 500  # updates between evaluations (0: only at the end)
+    eval_every: int = 250  # updates between evaluations (0: only at the end)
     eval_episodes: int = 20
     eval_seed: int = 1_000_000  # evaluation episode i resets with eval_seed + i (disjoint from data seeds)
     # --- run -----------------------------------------------------------------------------------------
     seed: int = 0
     out: str | None = None  # run directory; default runs/<dataset>/<kind>/seed<seed>
-    checkpoint_every: int = 500
+    checkpoint_every: int = 250
     log_every: int = 25
     num_threads: int = 0  # torch intra-op threads; 0 keeps torch's default
     tensorboard: bool = True
@@ -91,12 +93,12 @@ class TrainConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     "quick": {},
     # CORL's Decision Transformer (../shared/notes/offline-rl.md).
-    "corl": dict(embed_dim=128, n_layers=3, n_heads=1, dropout=0.1, context_len=20, max_ep_len=1000,
+    "corl": dict(embed_dim=128, n_layers=3, n_heads=1, head_size=64, dropout=0.1, context_len=20, max_ep_len=1000,
                  batch_size=4096, learning_rate=8e-4, weight_decay=1e-4, betas=(0.9, 0.999),
                  warmup_steps=10_000, grad_clip=0.25, updates=100_000, eval_every=5_000,
                  eval_episodes=100, reward_scale=0.001),
     # The Decision-RWKV paper: CORL's recipe at 10k updates, batch 64, 12 layers, target 12000.
-    "paper": dict(embed_dim=128, n_layers=12, n_heads=1, dropout=0.1, context_len=20, max_ep_len=1000,
+    "paper": dict(embed_dim=128, n_layers=12, n_heads=1, head_size=64, dropout=0.1, context_len=20, max_ep_len=1000,
                   batch_size=64, learning_rate=8e-4, weight_decay=1e-4, warmup_steps=1_000,
                   grad_clip=0.25, updates=10_000, eval_every=1_000, eval_episodes=10,
                   reward_scale=0.001, target_returns=(12_000.0,)),
