@@ -16,7 +16,8 @@ just hold the trajectory), times the next actions, and reports its peak resident
     nice -n 10 python bench/bench_inference.py            # all points -> bench/results/inference.{csv,png,md}
     python bench/bench_inference.py --lengths 10 100 --methods drwkv6-step dt-window
 
-Latency is the median wall-clock time of one action (step + push_action for the recurrent methods, one
+Each point runs ``--rounds`` times (rounds interleaved); the table keeps the lowest median latency and
+the highest peak RSS of its rounds. Latency is the median wall-clock time of one action (step + push_action for the recurrent methods, one
 forward for the recompute methods); CPU time of the process is recorded too, as a check on how much a
 busy machine inflated the wall clock. The DT full recompute is quadratic: at long histories it is timed
 with few repetitions (``repeats`` in the CSV), never extrapolated.
@@ -142,20 +143,33 @@ def _quantile(xs, q):
 # The sweep: one subprocess per point, then CSV, plot, markdown table and the targets
 # ----------------------------------------------------------------------------------------------------
 def sweep(args) -> list[dict]:
+    """Every point ``rounds`` times, each in a fresh process, rounds interleaved over all points so that
+    a busy spell of a shared machine hits one round of everything rather than all rounds of one point.
+    Latency: the lowest of the rounds' medians (the least disturbed round); memory: the highest peak."""
     env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
-    rows = []
-    for method in args.methods:
-        for history in args.lengths:
-            command = [sys.executable, __file__, "--point", method, str(history), "--threads", str(args.threads),
-                       "--timed-actions", str(args.timed_actions), "--budget", str(args.budget)]
-            done = subprocess.run(command, env=env, capture_output=True, text=True)
-            if done.returncode:
-                raise RuntimeError(f"{method} @ {history} failed:\n{done.stderr}")
-            row = json.loads(done.stdout.strip().splitlines()[-1])
-            rows.append(row)
-            print(f"{method:16s} {history:6d} steps  {row['latency_ms']:10.3f} ms/action  "
-                  f"(cpu {row['cpu_ms']:.3f}, n={row['repeats']})  peak RSS {row['peak_rss_mb']:7.1f} MB", flush=True)
-    return rows
+    best: dict[tuple, dict] = {}
+    for round_ in range(args.rounds):
+        for method in args.methods:
+            for history in args.lengths:
+                command = [sys.executable, __file__, "--point", method, str(history), "--threads",
+                           str(args.threads), "--timed-actions", str(args.timed_actions), "--budget", str(args.budget)]
+                done = subprocess.run(command, env=env, capture_output=True, text=True)
+                if done.returncode:
+                    raise RuntimeError(f"{method} @ {history} failed:\n{done.stderr}")
+                row = json.loads(done.stdout.strip().splitlines()[-1])
+                print(f"round {round_ + 1}/{args.rounds} {method:16s} {history:6d} steps {row['latency_ms']:10.3f} "
+                      f"ms/action (cpu {row['cpu_ms']:.3f}, n={row['repeats']})  peak RSS {row['peak_rss_mb']:7.1f} MB",
+                      flush=True)
+                key = (method, history)
+                if key not in best:
+                    best[key] = dict(row, rounds=1)
+                    continue
+                kept = best[key]
+                peak = max(kept["peak_rss_mb"], row["peak_rss_mb"])
+                if row["latency_ms"] < kept["latency_ms"]:
+                    kept.update(row)
+                kept["peak_rss_mb"], kept["rounds"] = peak, kept["rounds"] + 1
+    return list(best.values())
 
 
 def write_csv(rows, path):
@@ -242,6 +256,7 @@ def main():
     parser.add_argument("--threads", type=int, default=1, help="torch/OpenMP threads (batch-1 inference: 1)")
     parser.add_argument("--timed-actions", type=int, default=200, help="actions timed per point (at most)")
     parser.add_argument("--budget", type=float, default=10.0, help="seconds per recompute point (>= 1 action)")
+    parser.add_argument("--rounds", type=int, default=3, help="fresh processes per point (best latency kept)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--point", nargs=2, metavar=("METHOD", "HISTORY"), help=argparse.SUPPRESS)
     args = parser.parse_args()
