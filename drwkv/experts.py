@@ -346,12 +346,16 @@ def main(argv: list[str] | None = None) -> int:
         actor = SquashedGaussianActor.load(policy_path(name, Path(args.policy_dir)))
         print(json.dumps(evaluate(args.env, actor, episodes=args.episodes), indent=1))
     elif args.command == "list":
+        print("| policy | environment | SAC steps | train time | success (50 seeded) | return: mode / sampled "
+              "/ random |\n|---|---|---|---|---|---|")
         for path in sorted(POLICY_DIR.glob("*.json")):
             report = json.loads(path.read_text())
-            det, rate = report["evaluation"]["deterministic"], report["evaluation"].get("success_rate")
-            success = "" if rate is None else f"success {rate:.0%}"
-            print(f"{report['name']:>24}  {report['env_id']:<28} steps {report['train_steps']:>7}  "
-                  f"return {det['return_mean']:9.1f}  {success}")
+            evaluation = report["evaluation"]
+            rate = evaluation.get("success_rate")
+            print(f"| {report['name']} | {report['env_id']} | {report['train_steps']:,} | "
+                  f"{report['train_seconds'] / 60:.0f} min | {'' if rate is None else f'{rate:.0%}'} | "
+                  f"{evaluation['deterministic']['return_mean']:.1f} / {evaluation['sampled']['return_mean']:.1f}"
+                  f" / {evaluation['random']['return_mean']:.1f} |")
     return 0
 
 
