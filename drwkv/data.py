@@ -14,9 +14,11 @@ Python: ``dclaw_dataset(valve)`` / ``locomotion_dataset(env, level)`` load from 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from drwkv.datasets.builders import (
@@ -35,6 +37,8 @@ from drwkv.datasets.minari import read_minari
 from drwkv.datasets.registry import DCLAW_VALVES, LOCOMOTION_IDS
 from drwkv.datasets.trajectories import TrajectoryDataset
 
+# Part of every cached file name: bump when a builder's output (arrays or metadata) changes.
+BUILD_VERSION = 2
 DEFAULT_DCLAW_EPISODES = 100
 PAPER_DCLAW_EPISODES = 10_000
 DEFAULT_LOCOMOTION_STEPS = 100_000
@@ -58,7 +62,8 @@ def _cached(path: Path, build, force: bool, progress: bool) -> TrajectoryDataset
 
 def dclaw_dataset_path(valve: int, episodes: int, seed: int, cache: Path, policy_dir: Path | None = None) -> Path:
     fingerprint = load_policy(f"dclaw-T{valve}", policy_dir, f"the dclaw-T{valve}-expert dataset").fingerprint
-    return cache / "datasets" / f"dclaw-T{valve}-expert-{episodes}ep-seed{seed}-{fingerprint[:12]}.hdf5"
+    name = f"dclaw-T{valve}-expert-{episodes}ep-seed{seed}-{fingerprint[:12]}-b{BUILD_VERSION}.hdf5"
+    return cache / "datasets" / name
 
 
 def dclaw_dataset(valve: int, episodes: int = DEFAULT_DCLAW_EPISODES, seed: int = 0,
@@ -86,7 +91,8 @@ def locomotion_dataset(env: str, level: str, steps: int | None = None, seed: int
              "medium-replay": None}[level]
     names = names or medium_replay_snapshots(env, policy_dir)
     fingerprint = "".join(load_policy(n, policy_dir, f"{env}-{level}").fingerprint[:6] for n in names)[:12]
-    path = cache_dir(cache) / "datasets" / f"{env}-{level}-{steps}steps-seed{seed}-{fingerprint}.hdf5"
+    name = f"{env}-{level}-{steps}steps-seed{seed}-{fingerprint}-b{BUILD_VERSION}.hdf5"
+    path = cache_dir(cache) / "datasets" / name
     return _cached(path, lambda: build_locomotion(env, level, steps, seed, policy_dir, batch=batch,
                                                   progress=progress), force, progress)
 
@@ -116,6 +122,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--force", action="store_true", help="rebuild even if cached")
     d.add_argument("--batch", type=int, default=16, help="environments stepped side by side")
+    d.add_argument("--workers", type=int, default=1, help="valves built in parallel processes")
 
     m = sub.add_parser("locomotion", help="D4RL-style Hopper / HalfCheetah / Walker2d datasets (gymnasium v5)")
     m.add_argument("env", choices=sorted(LOCOMOTION_IDS))
@@ -168,8 +175,14 @@ def _run(args) -> int:
                 "or train the rest with `python -m drwkv.experts train dclaw-T<k>`")
         episodes = PAPER_DCLAW_EPISODES if args.paper else args.episodes
         started = time.perf_counter()
-        rows = [_row(dclaw_dataset(v, episodes, args.seed, args.cache_dir, args.policy_dir, force=args.force,
-                                   progress=True, batch=args.batch)) for v in valves]
+        build = functools.partial(dclaw_dataset, episodes=episodes, seed=args.seed, cache=args.cache_dir,
+                                  policy_dir=args.policy_dir, force=args.force, batch=args.batch)
+        if args.workers > 1:
+            with ProcessPoolExecutor(max_workers=args.workers) as pool:
+                datasets = list(pool.map(build, valves))
+        else:
+            datasets = [build(valve, progress=True) for valve in valves]
+        rows = [_row(dataset) for dataset in datasets]
         print(f"{len(valves)} valve(s) ready in {time.perf_counter() - started:.1f} s")
         print(TABLE_HEADER)
         print("\n".join(rows))

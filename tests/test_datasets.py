@@ -396,17 +396,27 @@ def test_load_policy_reads_report(tmp_path):
 def test_dclaw_build_from_a_policy_is_deterministic(tmp_path):
     """A D'Claw build from any committed-style policy file (here an untrained 21 -> 9 actor)."""
     write_policy(tmp_path, "dclaw-T0", random_actor(21, 9, seed=4),
-                 {"evaluation": {"random": {"return_mean": -700.0}, "deterministic": {"return_mean": 900.0}}})
+                 {"evaluation": {"random": {"return_mean": -700.0}, "deterministic": {"return_mean": 900.0},
+                                 "sampled": {"return_mean": 800.0}}})
     first = data_cli.dclaw_dataset(0, episodes=3, cache=tmp_path / "cache", policy_dir=tmp_path, batch=2)
     assert first.num_episodes == 3 and first.num_transitions == 120 and first.partial_tail_steps == 0
     np.testing.assert_array_equal(first.episode_lengths, [40, 40, 40])
     assert first.timeouts.sum() == 3 and not first.terminals.any()  # 40-step episodes end by time limit
     assert first.obs_dim == 21 and first.act_dim == 9
     assert first.metadata.env_id == "drwkv/DClawTurnFixed-T0-v0"
-    assert (first.metadata.ref_min_score, first.metadata.ref_max_score) == (-700.0, 900.0)
+    assert (first.metadata.ref_min_score, first.metadata.ref_max_score) == (-700.0, 800.0)
     assert 0.0 <= first.metadata.extra["success_rate"] <= 1.0
     rebuilt = data_cli.dclaw_dataset(0, episodes=3, cache=tmp_path / "other", policy_dir=tmp_path, batch=3)
     for key in ("observations", "actions", "rewards", "timeouts"):
         np.testing.assert_array_equal(getattr(rebuilt, key), getattr(first, key), err_msg=key)
     # Episodes differ from each other (per-episode seeds), so the data is not one episode repeated.
     assert not np.array_equal(first.episode(0).actions, first.episode(1).actions)
+
+
+def test_dclaw_cli_builds_in_worker_processes(tmp_path):
+    write_policy(tmp_path, "dclaw-T0", random_actor(21, 9, seed=4), {})
+    data_cli.main(["--policy-dir", str(tmp_path), "--cache-dir", str(tmp_path / "a"), "dclaw", "--valves", "0",
+                   "--episodes", "2", "--workers", "2"])
+    (built,) = (tmp_path / "a" / "datasets").glob("dclaw-T0-expert-2ep-seed0-*.hdf5")
+    in_process = data_cli.dclaw_dataset(0, episodes=2, cache=tmp_path / "b", policy_dir=tmp_path)
+    np.testing.assert_array_equal(read_d4rl(built).actions, in_process.actions)

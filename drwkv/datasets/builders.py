@@ -67,10 +67,14 @@ def available_dclaw_valves(policy_dir: Path | None = None) -> list[int]:
 
 
 def _reference_from_report(report: dict) -> tuple[float | None, float | None]:
-    """Random-policy and expert returns measured when the policy was trained (D'Claw has no D4RL table)."""
+    """Random-policy and expert returns measured when the policy was trained (D'Claw has no D4RL table).
+
+    The expert's reference is its mean return over the 50 sampled-action evaluation episodes: the Fixed
+    task's mode episodes are all one episode, and sampled actions are what the datasets hold.
+    """
     evaluation = report.get("evaluation", {})
     low = evaluation.get("random", {}).get("return_mean")
-    high = evaluation.get("deterministic", {}).get("return_mean")
+    high = evaluation.get("sampled", {}).get("return_mean")
     return (low, high) if low is not None and high is not None else (None, None)
 
 
