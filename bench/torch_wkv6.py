@@ -54,24 +54,26 @@ def wkv_chunked(r, k, v, log_decay, u, state=None, chunk: int = 32, sub: int = 8
     A_last = A[..., -1:, :]
 
     # ---- inside a chunk: an L x L attention matrix assembled from sub-chunk blocks -----------------
+    # same sub-chunk, s < t: exp(A_{t-1} - A_s) per pair, all sub-chunks at once
     rs, ks = r.reshape(B, H, C, m, l, N), k.reshape(B, H, C, m, l, N)
     As, As_prev = A.reshape(B, H, C, m, l, N), A_prev.reshape(B, H, C, m, l, N)
-    A_end = As[..., -1, :]  # (B,H,C,m,N): A at each sub-chunk's last token
-    sub_idx = torch.arange(m, device=r.device)
-    later = sub_idx[:, None] > sub_idx[None, :]  # (p, q): p after q
-    # left[p, q, t] = r_t exp(A_{t-1} - A_end[q]) for t in p > q; right[q, s] = k_s exp(A_end[q] - A_s)
-    left = rs[:, :, :, :, None] * _causal_exp(
-        As_prev[:, :, :, :, None] - A_end[:, :, :, None, :, None], later[:, :, None, None]
-    )
-    right = ks * torch.exp(A_end[..., None, :] - As)
-    blocks = torch.einsum("bhcpqtn,bhcqsn->bhcpqts", left, right)  # zero unless p > q
-    # same sub-chunk, s < t: exp(A_{t-1} - A_s) per pair
     t_idx = torch.arange(l, device=r.device)
     before = t_idx[None, :] < t_idx[:, None]  # (t, s): s before t
     pair_decay = _causal_exp(As_prev[..., :, None, :] - As[..., None, :, :], before[..., None])
-    diagonal = torch.einsum("bhcptn,bhcptsn,bhcpsn->bhcpts", rs, pair_decay, ks)
-    blocks = blocks + torch.eye(m, dtype=r.dtype, device=r.device)[:, :, None, None] * diagonal[:, :, :, :, None]
-    att = blocks.permute(0, 1, 2, 3, 5, 4, 6).reshape(B, H, C, L, L)
+    diagonal = ((rs[..., :, None, :] * pair_decay) * ks[..., None, :, :]).sum(-1)  # (B,H,C,m,l,l)
+    # sub-chunk q to every later token t: through q's last token b, exp(A_{t-1} - A_b) exp(A_b - A_s)
+    columns = []
+    for q in range(m):
+        below = (q + 1) * l  # the rows after sub-chunk q
+        parts = [r.new_zeros(B, H, C, q * l, l)] if q else []
+        parts.append(diagonal[:, :, :, q])
+        if below < L:
+            A_b = As[:, :, :, q, -1:, :]  # (B,H,C,1,N)
+            left = r[..., below:, :] * torch.exp(A_prev[..., below:, :] - A_b)
+            right = ks[:, :, :, q] * torch.exp(A_b - As[:, :, :, q])
+            parts.append(left @ right.transpose(-1, -2))
+        columns.append(torch.cat(parts, dim=-2) if len(parts) > 1 else parts[0])
+    att = torch.cat(columns, dim=-1) if m > 1 else columns[0]  # (B,H,C,L,L), zero above the diagonal
     y = att @ v + (r * u[:, None, None, :] * k).sum(-1, keepdim=True) * v
 
     # ---- chunk to chunk: the state -------------------------------------------------------------------

@@ -67,10 +67,13 @@ void for_each_pair(int64_t pairs, int64_t work, MakeScratch make_scratch, Body b
     for (int64_t p = 0; p < pairs; ++p) body(p, scratch);
     return;
   }
+  // Dynamic scheduling: on a shared machine one thread may be descheduled for a while, and the other
+  // then takes over its pairs instead of idling at the barrier. Which thread computes a pair never
+  // changes the pair's result, so the outputs stay independent of the schedule.
 #pragma omp parallel num_threads(threads)
   {
     auto scratch = make_scratch();
-#pragma omp for schedule(static)
+#pragma omp for schedule(dynamic, 1)
     for (int64_t p = 0; p < pairs; ++p) body(p, scratch);
   }
 }

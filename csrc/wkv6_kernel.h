@@ -15,6 +15,7 @@
 #include <cstdint>
 #include <cstdlib>
 #include <new>
+#include <utility>
 
 namespace drwkv {
 namespace wkv56 {
@@ -53,6 +54,24 @@ inline int64_t token_offset(int64_t b, int64_t t, int64_t h, int64_t T, int64_t 
   return ((b * T + t) * H + h) * N;
 }
 
+// sum_i a[i] b[i] and sum_i a[i] b[i] c[i], vectorised (a serial chain of N dependent adds would
+// cost more latency than a whole row pass).
+template <typename scalar_t>
+inline scalar_t dot(const scalar_t* __restrict a, const scalar_t* __restrict b, int64_t n) {
+  scalar_t s = 0;
+#pragma omp simd reduction(+ : s)
+  for (int64_t i = 0; i < n; ++i) s += a[i] * b[i];
+  return s;
+}
+template <typename scalar_t>
+inline scalar_t dot3(const scalar_t* __restrict a, const scalar_t* __restrict b, const scalar_t* __restrict c,
+                     int64_t n) {
+  scalar_t s = 0;
+#pragma omp simd reduction(+ : s)
+  for (int64_t i = 0; i < n; ++i) s += a[i] * b[i] * c[i];
+  return s;
+}
+
 // SIMD vectors as GCC/Clang vector extensions: the compiler maps them onto the widest registers of the
 // target (-march=native), and for a compile-time head size a whole row of the state, of y or of v
 // lives in a few registers. Only used when the head size is a small multiple of the vector width.
@@ -74,7 +93,33 @@ struct Simd {
     return x;
   }
   static inline void store(scalar_t* p, vec x) { __builtin_memcpy(p, &x, sizeof(vec)); }
-  static inline vec splat(scalar_t a) { return vec{} + a; }
+  // a - 0 is exactly a (also for -0 and NaN), so unlike a + 0 the compiler folds it: one broadcast.
+  static inline vec splat(scalar_t a) { return a - vec{}; }
+
+  // Row sums of `lanes` rows at once. merge(a, b) takes two vectors that each hold R rows' partial
+  // sums (lanes / R consecutive lanes per row) and returns one holding 2R rows (a's, then b's) with
+  // half as many partials each, by adding the lower and upper half of every row's lanes. Applied as a
+  // binary tree over `lanes` rows it ends with one sum per lane, in row order: about 3 instructions per
+  // row instead of a full horizontal sum (and a store-to-load round trip) for every row.
+  template <int R>
+  static inline vec merge(vec a, vec b) {
+    return merge_impl<R>(a, b, std::make_index_sequence<lanes>{});
+  }
+
+ private:
+  template <int R, bool UPPER>
+  static constexpr int merge_source(int out) {
+    constexpr int P = lanes / R;  // partials per row in the inputs
+    const int row = out / (P / 2), part = out % (P / 2) + (UPPER ? P / 2 : 0);
+    return row < R ? row * P + part : lanes + (row - R) * P + part;
+  }
+  template <int R, size_t... I>
+  static inline vec merge_impl(vec a, vec b, std::index_sequence<I...>) {
+    return __builtin_shufflevector(a, b, merge_source<R, false>(I)...) +
+           __builtin_shufflevector(a, b, merge_source<R, true>(I)...);
+  }
+
+ public:
   // Sum of the lanes as a tree: add the upper half onto the lower half until one lane is left
   // (log2(lanes) register-wide adds instead of lanes scalar ones).
   static inline scalar_t sum(vec x) { return half_sum<kVecBytes>(x); }
@@ -119,8 +164,7 @@ void forward_pair(const Inputs<scalar_t>& in, int64_t b, int64_t h, scalar_t* __
     scalar_t* __restrict yt = y + off;
     if (PER_TOKEN_DECAY) decay_factors(in.w + off, ew, d, N);
     // The bonus term sum_i r[i] u[i] k[i] v[j] is one scalar times v.
-    scalar_t ruk = 0;
-    for (int64_t i = 0; i < N; ++i) ruk += r[i] * u[i] * k[i];
+    const scalar_t ruk = dot3(r, u, k, N);
     if constexpr (kRegisterRows<scalar_t, NC>) {
       // y and v stay in registers for the whole pass over S.
       using V = Simd<scalar_t>;
@@ -155,6 +199,19 @@ void forward_pair(const Inputs<scalar_t>& in, int64_t b, int64_t h, scalar_t* __
         row[j] = di * s + ki * v[j];
       }
     }
+  }
+}
+
+// Runs row_update(i) for rows i0 .. i0+R-1 (each returns a vector of partial sums of one row) and merges
+// the results pairwise into a vector holding R rows' partials, lanes / R per row.
+template <typename V, int R, typename RowUpdate>
+inline typename V::vec reduce_rows(RowUpdate& row_update, int64_t i0) {
+  if constexpr (R == 1) {
+    return row_update(i0);
+  } else {
+    const typename V::vec a = reduce_rows<V, R / 2>(row_update, i0);
+    const typename V::vec b = reduce_rows<V, R / 2>(row_update, i0 + R / 2);
+    return V::template merge<R / 2>(a, b);
   }
 }
 
@@ -197,8 +254,9 @@ class AlignedBuffer {
   int64_t size_;
 };
 
-// Per-thread scratch of the backward: ST (N*N, the recomputed state, transposed), dq (T*N), and four
-// vectors of N, carved out of one aligned buffer.
+// Per-thread scratch of the backward: ST (N*N, the recomputed state, transposed), dq (T*N), the decays
+// d and exp(w) (T*N each: one row per step for v6, only the first row used for v5), and two vectors
+// of N, carved out of one aligned buffer.
 template <typename scalar_t>
 struct Scratch {
   scalar_t* ST;
@@ -210,12 +268,12 @@ struct Scratch {
 
   static int64_t size(int64_t T, int64_t N) {
     using A = AlignedBuffer<scalar_t>;
-    return A::round_up(N * N) + A::round_up(T * N) + 4 * A::round_up(N);
+    return A::round_up(N * N) + 3 * A::round_up(std::max<int64_t>(T, 1) * N) + 2 * A::round_up(N);
   }
   static Scratch carve(scalar_t* base, int64_t T, int64_t N) {
     using A = AlignedBuffer<scalar_t>;
-    const int64_t nn = A::round_up(N * N), tn = A::round_up(T * N), n = A::round_up(N);
-    return {base, base + nn, base + nn + tn, base + nn + tn + n, base + nn + tn + 2 * n, base + nn + tn + 3 * n};
+    const int64_t nn = A::round_up(N * N), tn = A::round_up(std::max<int64_t>(T, 1) * N), n = A::round_up(N);
+    return {base, base + nn, base + nn + tn, base + nn + 2 * tn, base + nn + 3 * tn, base + nn + 3 * tn + n};
   }
 };
 
@@ -236,8 +294,6 @@ void backward_pair(const Inputs<scalar_t>& in, const scalar_t* __restrict gy, in
   const scalar_t* __restrict S0 = in.state + (b * H + h) * N * N;
   scalar_t* __restrict ST = sc.ST;
   scalar_t* __restrict dq = sc.dq;
-  scalar_t* __restrict ew = sc.ew;
-  scalar_t* __restrict d = sc.d;
   scalar_t* __restrict acc = sc.acc;
   scalar_t* __restrict du = out.du_part;
   scalar_t* __restrict D = out.D;
@@ -246,7 +302,8 @@ void backward_pair(const Inputs<scalar_t>& in, const scalar_t* __restrict gy, in
   for (int64_t i = 0; i < N; ++i)
     for (int64_t j = 0; j < N; ++j) ST[j * N + i] = S0[i * N + j];
   for (int64_t i = 0; i < N; ++i) du[i] = 0;
-  if (!PER_TOKEN_DECAY) decay_factors(in.w + h * N, ew, d, N);
+  // The decays are computed once here and kept for the reverse scan (v6: one row per step).
+  if (!PER_TOKEN_DECAY) decay_factors(in.w + h * N, sc.ew, sc.d, N);
   for (int64_t t = 0; t < T; ++t) {
     const int64_t off = token_offset(b, t, h, T, H, N);
     const scalar_t* __restrict r = in.r + off;
@@ -254,9 +311,9 @@ void backward_pair(const Inputs<scalar_t>& in, const scalar_t* __restrict gy, in
     const scalar_t* __restrict v = in.v + off;
     const scalar_t* __restrict g = gy + off;
     scalar_t* __restrict q = dq + t * N;
-    if (PER_TOKEN_DECAY) decay_factors(in.w + off, ew, d, N);
-    scalar_t vg = 0;
-    for (int64_t j = 0; j < N; ++j) vg += v[j] * g[j];
+    if (PER_TOKEN_DECAY) decay_factors(in.w + off, sc.ew + t * N, sc.d + t * N, N);
+    const scalar_t* __restrict d = PER_TOKEN_DECAY ? sc.d + t * N : sc.d;
+    const scalar_t vg = dot(v, g, N);
     if constexpr (kRegisterRows<scalar_t, NC>) {
       // dq, d and k stay in registers for the whole pass over S^T.
       using V = Simd<scalar_t>;
@@ -299,11 +356,14 @@ void backward_pair(const Inputs<scalar_t>& in, const scalar_t* __restrict gy, in
   }
 
   // ---- 2. reverse scan --------------------------------------------------------------------------
-  // acc[i] starts as sum_j gS[i,j] S_final[i,j]; ST now holds S_final transposed.
-  for (int64_t i = 0; i < N; ++i) {
-    scalar_t s = 0;
-    for (int64_t j = 0; j < N; ++j) s += D[i * N + j] * ST[j * N + i];
-    acc[i] = s;
+  // acc[i] starts as sum_j gS[i,j] S_final[i,j]; ST now holds S_final transposed. The final state's
+  // gradient is often exactly zero (the state is not used), which makes this O(N^2) pass unnecessary.
+  for (int64_t i = 0; i < N; ++i) acc[i] = 0;
+  if (std::any_of(D, D + N * N, [](scalar_t x) { return x != scalar_t(0); })) {
+    for (int64_t j = 0; j < N; ++j) {
+      const scalar_t* __restrict col = ST + j * N;  // S_final[:, j]
+      for (int64_t i = 0; i < N; ++i) acc[i] += D[i * N + j] * col[i];
+    }
   }
   scalar_t* __restrict dwsum = sc.dwsum;
   for (int64_t i = 0; i < N; ++i) dwsum[i] = 0;
@@ -314,10 +374,9 @@ void backward_pair(const Inputs<scalar_t>& in, const scalar_t* __restrict gy, in
     const scalar_t* __restrict v = in.v + off;
     const scalar_t* __restrict g = gy + off;
     const scalar_t* __restrict q = dq + t * N;
-    if (PER_TOKEN_DECAY) decay_factors(in.w + off, ew, d, N);
-    scalar_t vg = 0, ruk = 0;
-    for (int64_t j = 0; j < N; ++j) vg += v[j] * g[j];
-    for (int64_t i = 0; i < N; ++i) ruk += u[i] * r[i] * k[i];
+    const scalar_t* __restrict d = PER_TOKEN_DECAY ? sc.d + t * N : sc.d;
+    const scalar_t* __restrict ew = PER_TOKEN_DECAY ? sc.ew + t * N : sc.ew;
+    const scalar_t vg = dot(v, g, N), ruk = dot3(u, r, k, N);
     scalar_t* __restrict dv = out.dv + off;
     scalar_t* __restrict dk = out.dk + off;
     using V = Simd<scalar_t>;
@@ -332,29 +391,48 @@ void backward_pair(const Inputs<scalar_t>& in, const scalar_t* __restrict gy, in
     } else {
       for (int64_t j = 0; j < N; ++j) dv[j] = ruk * g[j];
     }
+    if constexpr (kRegisterRows<scalar_t, NC>) {
+      // Rows in groups of V::lanes: each row's dot product D[i,:].v is left as a vector of partial sums
+      // and the group's partials are merged into one vector of V::lanes row sums (Simd::merge); the
+      // per-row scalar work (dk, dlog, dw) then runs vectorised over the group.
+      constexpr int G = V::lanes;
+      for (int64_t i0 = 0; i0 < N; i0 += G) {
+        auto row_update = [&](int64_t i) {
+          const typename V::vec rs = V::splat(r[i]), ks = V::splat(k[i]), ds = V::splat(d[i]);
+          scalar_t* row = D + i * N;
+          typename V::vec a = typename V::vec{};
+#pragma GCC unroll 8
+          for (int c = 0; c < NV; ++c) {
+            const typename V::vec x = V::load(row + c * V::lanes);
+            a += x * vv[c];
+            dvv[c] += ks * x;
+            V::store(row + c * V::lanes, ds * x + rs * gv[c]);
+          }
+          return a;
+        };
+        const typename V::vec dkv = reduce_rows<V, G>(row_update, i0);
+        const typename V::vec rr = V::load(r + i0), kk = V::load(k + i0), uu = V::load(u + i0);
+        V::store(dk + i0, uu * rr * vg + dkv);
+        const typename V::vec dlog = V::load(acc + i0) - kk * dkv;
+        V::store(acc + i0, dlog + rr * V::load(q + i0));
+        if (PER_TOKEN_DECAY)
+          V::store(out.dw + off + i0, -(V::load(ew + i0) * dlog));
+        else
+          V::store(dwsum + i0, V::load(dwsum + i0) + dlog);
+      }
+      for (int c = 0; c < NV; ++c) V::store(dv + c * V::lanes, dvv[c]);
+      continue;
+    }
     for (int64_t i = 0; i < N; ++i) {
       const scalar_t ri = r[i], ki = k[i], di = d[i];
       scalar_t* __restrict row = D + i * N;
       scalar_t dkv = 0;  // (D_t v_t)[i]
-      if constexpr (kRegisterRows<scalar_t, NC>) {
-        const typename V::vec rs = V::splat(ri), ks = V::splat(ki), ds = V::splat(di);
-        typename V::vec a = typename V::vec{};
-#pragma GCC unroll 8
-        for (int c = 0; c < NV; ++c) {
-          const typename V::vec x = V::load(row + c * V::lanes);
-          a += x * vv[c];
-          dvv[c] += ks * x;
-          V::store(row + c * V::lanes, ds * x + rs * gv[c]);
-        }
-        dkv = V::sum(a);
-      } else {
 #pragma omp simd reduction(+ : dkv)
-        for (int64_t j = 0; j < N; ++j) {
-          const scalar_t x = row[j];
-          dkv += x * v[j];
-          dv[j] += ki * x;
-          row[j] = di * x + ri * g[j];
-        }
+      for (int64_t j = 0; j < N; ++j) {
+        const scalar_t x = row[j];
+        dkv += x * v[j];
+        dv[j] += ki * x;
+        row[j] = di * x + ri * g[j];
       }
       dk[i] = u[i] * ri * vg + dkv;
       const scalar_t dlog = acc[i] - ki * dkv;
@@ -364,11 +442,9 @@ void backward_pair(const Inputs<scalar_t>& in, const scalar_t* __restrict gy, in
       else
         dwsum[i] += dlog;
     }
-    if constexpr (kRegisterRows<scalar_t, NC>)
-      for (int c = 0; c < NV; ++c) V::store(dv + c * V::lanes, dvv[c]);
   }
   if (!PER_TOKEN_DECAY)
-    for (int64_t i = 0; i < N; ++i) out.dw[i] = -ew[i] * dwsum[i];
+    for (int64_t i = 0; i < N; ++i) out.dw[i] = -sc.ew[i] * dwsum[i];
 }
 
 }  // namespace wkv56
