@@ -24,10 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from drwkv.datasets.builders import random_returns
 from drwkv.datasets.cache import cache_dir
 from drwkv.datasets.registry import POLICY_DIR, env_keys, gym_id, make_env, policy_path
-from drwkv.datasets.rollouts import rollout
+from drwkv.datasets.rollouts import random_policy_returns, rollout
 from drwkv.datasets.sac_actor import SquashedGaussianActor
 
 # Evaluation episodes use their own seed block, far from the dataset builds' (seed 0, 1, ...).
@@ -87,7 +86,7 @@ def evaluate(key: str, actor: SquashedGaussianActor, episodes: int, seed: int = 
         report["success_rate"] = min(report["deterministic"]["success_rate"], report["sampled"]["success_rate"])
     if quick:
         return report
-    randoms = random_returns(key, episodes, seed)
+    randoms = random_policy_returns(lambda: make_env(key), episodes, seed)
     report["random"] = {"return_mean": float(randoms.mean()), "return_std": float(randoms.std())}
     return report
 

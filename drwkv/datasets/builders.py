@@ -13,7 +13,6 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 
 from drwkv.datasets.reference_scores import reference_scores
 from drwkv.datasets.registry import DCLAW_VALVES, LOCOMOTION_IDS, POLICY_DIR, gym_id, make_env, policy_path
@@ -157,20 +156,3 @@ def build_locomotion(env: str, level: str, steps: int, seed: int = 0, policy_dir
         name=name, env_id=gym_id(env), source=f"drwkv.data: {level} recipe from D4RL",
         ref_min_score=low, ref_max_score=high, extra=extra))
 
-
-def random_returns(key: str, episodes: int, seed: int) -> np.ndarray:
-    """Returns of a uniform random policy (the 'min' of a normalised score), seeded per episode."""
-    env = make_env(key)
-    returns = []
-    for episode in range(episodes):
-        rng = np.random.default_rng([seed, episode])
-        env.reset(seed=seed * 1_000_000 + episode)
-        total, done = 0.0, False
-        while not done:
-            action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
-            _, reward, terminated, truncated, _ = env.step(action)
-            total += float(reward)
-            done = terminated or truncated
-        returns.append(total)
-    env.close()
-    return np.asarray(returns)

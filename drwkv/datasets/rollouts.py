@@ -151,3 +151,21 @@ def _rollout(make_env, actor, seed, episodes, min_steps, sample, batch, progress
         successes=None if any(x is None for x in successes) else np.asarray(successes, dtype=bool),
         seconds=time.perf_counter() - started,
     )
+
+
+def random_policy_returns(make_env: Callable[[], gym.Env], episodes: int, seed: int) -> np.ndarray:
+    """Returns of a uniform random policy (the 'min' of a normalised score), seeded per episode."""
+    env = make_env()
+    returns = []
+    for episode in range(episodes):
+        rng = np.random.default_rng([seed, episode])
+        env.reset(seed=seed * SEED_BLOCK + episode)
+        total, done = 0.0, False
+        while not done:
+            action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+            _, reward, terminated, truncated, _ = env.step(action)
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    env.close()
+    return np.asarray(returns)
