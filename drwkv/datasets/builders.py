@@ -13,7 +13,6 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-
 from drwkv.datasets.reference_scores import reference_scores
 from drwkv.datasets.registry import DCLAW_VALVES, LOCOMOTION_IDS, POLICY_DIR, gym_id, make_env, policy_path
 from drwkv.datasets.rollouts import RolloutResult, rollout
