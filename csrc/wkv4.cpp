@@ -23,6 +23,9 @@
 namespace drwkv {
 namespace {
 
+// Work items are handed out dynamically: on a shared machine a thread that loses its core for a while
+// does not hold up the others (each item's arithmetic is the same whichever thread runs it).
+//
 // Channels per work item: four 512-bit vectors. It is a compile-time constant (never derived from the
 // thread count), so each channel goes through the same instructions whatever the number of threads and
 // the results are bitwise identical across thread counts.
@@ -81,6 +84,17 @@ inline void load_constants(const Inputs<scalar_t>& in, int64_t c0, int64_t n, sc
   load<W>(u, in.u + c0, n, scalar_t(0));
 }
 
+// Each block walks time with a stride of C elements between its rows (256 bytes each): at long T the rows
+// come from L3 or memory and the hardware prefetchers follow such strides poorly (backwards, in the reverse
+// scan, hardly at all), so the scans fetch the rows a few steps ahead by hand.
+constexpr int64_t kPrefetchSteps = 8;
+
+template <int W, typename scalar_t>
+inline void prefetch_row(const scalar_t* row) {
+  constexpr int kLine = 64 / sizeof(scalar_t);
+  for (int i = 0; i < W; i += kLine) __builtin_prefetch(row + i);
+}
+
 // Per step, the backward's replay records the state (aa, bb, pp) before the step and the step's two
 // exp(-|d|) factors (output shift, state shift).
 constexpr int kHistoryRows = 5;
@@ -89,7 +103,7 @@ constexpr int kHistoryRows = 5;
 // outputs and instead records `history` (T x kHistoryRows x W).
 template <bool kRecordOnly, typename scalar_t>
 void scan_block(const Inputs<scalar_t>& in, int64_t b, int64_t c0, scalar_t* y, scalar_t* state_out,
-                scalar_t* history) {
+                scalar_t* history, const scalar_t* grad_y = nullptr) {
   constexpr int W = kLanes<scalar_t>;
   const int64_t T = in.T, C = in.C, n = std::min<int64_t>(W, C - c0);
   alignas(64) scalar_t aa[W], bb[W], pp[W], lw[W], u[W], kt[W], vt[W], yt[W], d[2 * W], ex[2 * W];
@@ -101,6 +115,12 @@ void scan_block(const Inputs<scalar_t>& in, int64_t b, int64_t c0, scalar_t* y, 
 
   for (int64_t t = 0; t < T; ++t) {
     const int64_t offset = (b * T + t) * C + c0;
+    if (t + kPrefetchSteps < T) {
+      prefetch_row<W>(in.k + offset + kPrefetchSteps * C);
+      prefetch_row<W>(in.v + offset + kPrefetchSteps * C);
+      // The replay also pulls in the block's grad_y rows, which the reverse scan reads next.
+      if constexpr (kRecordOnly) prefetch_row<W>(grad_y + offset + kPrefetchSteps * C);
+    }
     load<W>(kt, in.k + offset, n, scalar_t(0));
     load<W>(vt, in.v + offset, n, scalar_t(0));
     for (int i = 0; i < W; ++i) {
@@ -161,7 +181,7 @@ void backward_block(const Inputs<scalar_t>& in, const Grads<scalar_t>& g, int64_
                     scalar_t* history) {
   constexpr int W = kLanes<scalar_t>;
   const int64_t T = in.T, C = in.C, n = std::min<int64_t>(W, C - c0);
-  scan_block<true>(in, b, c0, static_cast<scalar_t*>(nullptr), static_cast<scalar_t*>(nullptr), history);
+  scan_block<true>(in, b, c0, static_cast<scalar_t*>(nullptr), static_cast<scalar_t*>(nullptr), history, g.gy);
 
   alignas(64) scalar_t lw[W], u[W], kt[W], vt[W], gyt[W], gkt[W], gvt[W], d[2 * W];
   alignas(64) scalar_t gaa[W], gbb[W], gpp[W], glw[W], gu[W];
@@ -174,6 +194,11 @@ void backward_block(const Inputs<scalar_t>& in, const Grads<scalar_t>& g, int64_
 
   for (int64_t t = T - 1; t >= 0; --t) {
     const int64_t offset = (b * T + t) * C + c0;
+    if (t >= kPrefetchSteps) {
+      prefetch_row<W>(in.k + offset - kPrefetchSteps * C);
+      prefetch_row<W>(in.v + offset - kPrefetchSteps * C);
+      prefetch_row<W>(g.gy + offset - kPrefetchSteps * C);
+    }
     load<W>(kt, in.k + offset, n, scalar_t(0));
     load<W>(vt, in.v + offset, n, scalar_t(0));
     load<W>(gyt, g.gy + offset, n, scalar_t(0));
@@ -256,7 +281,7 @@ void forward_all(const Inputs<scalar_t>& in, scalar_t* y, scalar_t* state_out) {
   constexpr int W = kLanes<scalar_t>;
   const int64_t blocks = (in.C + W - 1) / W;
   const int threads = num_threads_for(in.B * in.T * in.C);
-#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
+#pragma omp parallel for num_threads(threads) schedule(dynamic) if (threads > 1)
   for (int64_t item = 0; item < in.B * blocks; ++item) {
     scan_block<false>(in, item / blocks, (item % blocks) * W, y, state_out, static_cast<scalar_t*>(nullptr));
   }
@@ -271,7 +296,7 @@ void backward_all(const Inputs<scalar_t>& in, const Grads<scalar_t>& g, scalar_t
 #pragma omp parallel num_threads(threads) if (threads > 1)
   {
     std::vector<scalar_t> history(static_cast<size_t>(in.T) * kHistoryRows * W);  // one per thread, reused per block
-#pragma omp for schedule(static)
+#pragma omp for schedule(dynamic)
     for (int64_t item = 0; item < B * blocks; ++item) {
       backward_block(in, g, item / blocks, (item % blocks) * W, history.data());
     }
