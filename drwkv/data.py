@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import hashlib
 import json
 import sys
 import time
@@ -90,7 +91,9 @@ def locomotion_dataset(env: str, level: str, steps: int | None = None, seed: int
     names = {"medium": [f"{env}-medium"], "medium-expert": [f"{env}-medium", f"{env}-expert"],
              "medium-replay": None}[level]
     names = names or medium_replay_snapshots(env, policy_dir)
-    fingerprint = "".join(load_policy(n, policy_dir, f"{env}-{level}").fingerprint[:6] for n in names)[:12]
+    # Every policy the build uses goes into the key (medium-replay uses many snapshots).
+    fingerprint = hashlib.sha256("".join(load_policy(n, policy_dir, f"{env}-{level}").fingerprint
+                                         for n in names).encode()).hexdigest()[:12]
     name = f"{env}-{level}-{steps}steps-seed{seed}-{fingerprint}-b{BUILD_VERSION}.hdf5"
     path = cache_dir(cache) / "datasets" / name
     return _cached(path, lambda: build_locomotion(env, level, steps, seed, policy_dir, batch=batch,
