@@ -169,9 +169,13 @@ def run(config: TrainConfig) -> dict:
     def save(step: int) -> None:
         trainer.save_checkpoint(checkpoint, extra={"wall_s": earlier_wall_s + time.perf_counter() - start})
 
-    trainer.train(config.updates, log_every=config.log_every, on_log=log, every=config.eval_every,
-                  on_every=evaluate_all, checkpoint_every=config.checkpoint_every, on_checkpoint=save,
-                  progress=config.progress, description=f"{config.kind} on {dataset.metadata.name}")
+    def maybe_evaluate(step: int) -> None:
+        if config.evaluates_at(step):
+            evaluate_all(step)
+
+    trainer.train(config.updates, log_every=config.log_every, on_log=log, every=1, on_every=maybe_evaluate,
+                  checkpoint_every=config.checkpoint_every, on_checkpoint=save, progress=config.progress,
+                  description=f"{config.kind} on {dataset.metadata.name}")
     final = evaluate_all(trainer.state.step)
     trainer.model.save(out / "model.pt")
     if writer:

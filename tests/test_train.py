@@ -166,3 +166,12 @@ def test_unknown_dataset_and_kind(tmp_path, capsys):
         train_main(["--kind"])
     assert train_main(["--kind", "lstm"]) == 2
     assert "unknown model kind 'lstm'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["dt", "drwkv4", "drwkv5", "drwkv6"])
+def test_every_kind_trains_and_evaluates_recurrently(dataset_file, tmp_path, kind):
+    out = tmp_path / kind
+    assert train_main(tiny_args(dataset_file, out, kind=kind, updates=3, eval_episodes=1, eval_at="2")) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["kind"] == kind and summary["updates"] == 3 and np.isfinite(summary["eval_return_mean"])
+    assert [int(r.split(",")[0]) for r in (out / "eval.csv").read_text().splitlines()[1:]] == [2, 3]

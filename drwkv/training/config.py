@@ -48,6 +48,7 @@ class TrainConfig:
     # --- evaluation ----------------------------------------------------------------------------------
     target_returns: tuple[float, ...] = ()  # () = the best episode return in the dataset
     eval_every: int = 250  # updates between evaluations (0: only at the end)
+    eval_at: tuple[int, ...] = ()  # further updates after which to evaluate
     eval_episodes: int = 20
     eval_seed: int = 1_000_000  # evaluation episode i resets with eval_seed + i (disjoint from data seeds)
     # --- run -----------------------------------------------------------------------------------------
@@ -73,6 +74,11 @@ class TrainConfig:
             raise ValueError("learning_rate and reward_scale must be > 0")
         self.betas = tuple(float(b) for b in self.betas)
         self.target_returns = tuple(float(r) for r in self.target_returns)
+        self.eval_at = tuple(int(s) for s in self.eval_at)
+
+    def evaluates_at(self, step: int) -> bool:
+        """Whether the run evaluates after ``step`` updates (it always does after the last)."""
+        return step == self.updates or step in self.eval_at or bool(self.eval_every and step % self.eval_every == 0)
 
     def run_dir(self) -> Path:
         if self.out:
