@@ -2,6 +2,7 @@
 
     python -m pytest bench/bench_wkv4.py        # pytest-benchmark's table
     python bench/bench_wkv4.py                  # the same run, then the ratio table quoted in the README
+    DRWKV_BENCH_THREADS=1 python bench/bench_wkv4.py    # everything on one intra-op thread
 
 Forward (no autograd graph) and forward+backward (gradients of every input from a fixed random grad_y) at
 the training shape (B=64, T=60, C=128) and the long shape (B=8, T=2048, C=512), plus the T=1 recurrent
@@ -21,6 +22,11 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # torch_wkv4 liv
 from torch_wkv4 import wkv4_chunked  # noqa: E402
 
 from drwkv import ops, reference  # noqa: E402
+
+# On a machine shared with other jobs, waking a second OpenMP thread can take milliseconds (it waits for a
+# core), which swamps sub-millisecond parallel regions; a one-thread run shows the kernels' own speed.
+if os.environ.get("DRWKV_BENCH_THREADS"):
+    torch.set_num_threads(int(os.environ["DRWKV_BENCH_THREADS"]))
 
 SHAPES = {"train": (64, 60, 128), "long": (8, 2048, 512)}
 IMPLEMENTATIONS = {
@@ -93,25 +99,26 @@ def test_wkv4_inference_step(benchmark, impl):
 
 
 def print_ratio_table(results_json: str) -> None:
+    """Times as min / median over the rounds; ratios of the minima (the least-disturbed rounds)."""
     with open(results_json) as f:
         runs = json.load(f)["benchmarks"]
-    best = {(b["extra_info"]["shape"], b["extra_info"]["mode"], b["extra_info"]["impl"]): b["stats"] for b in runs}
+    stats = {(b["extra_info"]["shape"], b["extra_info"]["mode"], b["extra_info"]["impl"]): b["stats"] for b in runs}
     print(f"\nWKV4, {torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f} at the end of the run")
-    print("| shape | mode | C++ op (min) | chunked PyTorch (min) | per-token reference (min) | ref / C++ | chunked / C++ |")
+    print("| shape | mode | C++ op | chunked PyTorch | per-token reference | ref / C++ | chunked / C++ |")
     print("|---|---|---|---|---|---|---|")
+
+    def ms(s):
+        return "-" if s is None else f"{s['min'] * 1e3:.3g} / {s['median'] * 1e3:.3g} ms"
+
     for shape in [*SHAPES, "step"]:
         for mode in ("forward", "forward+backward"):
-            cpp = best.get((shape, mode, "cpp"))
+            cpp = stats.get((shape, mode, "cpp"))
             if cpp is None:
                 continue
-            chunked = best.get((shape, mode, "chunked"))
-            ref = best.get((shape, mode, "reference"))
+            chunked, ref = stats.get((shape, mode, "chunked")), stats.get((shape, mode, "reference"))
 
-            def ms(stats):
-                return "-" if stats is None else f"{stats['min'] * 1e3:.3f} ms"
-
-            def ratio(stats):
-                return "-" if stats is None else f"{stats['min'] / cpp['min']:.1f}x"
+            def ratio(s):
+                return "-" if s is None else f"{s['min'] / cpp['min']:.1f}x"
 
             label = "B=1,T=1,C=128" if shape == "step" else "B={},T={},C={}".format(*SHAPES[shape])
             print(f"| {shape} {label} | {mode} | {ms(cpp)} | {ms(chunked)} | {ms(ref)} | {ratio(ref)} | {ratio(chunked)} |")
