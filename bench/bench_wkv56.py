@@ -3,6 +3,11 @@ and the per-token reference (drwkv.reference), forward and forward+backward, in 
 
     python -m pytest bench/bench_wkv56.py -q          # prints a ratio table at the end
 
+On a machine shared with other jobs wall-clock times swing with the load; a contention-robust cross
+check is the single-thread CPU time of every implementation:
+
+    DRWKV_BENCH_THREADS=1 python -m pytest bench/bench_wkv56.py -q --benchmark-timer=time.thread_time
+
 Shapes: training (B=64, T=60, C=128 -> H=2, N=64) and long (B=8, T=2048, C=512 -> H=8, N=64). At the long
 shape the per-token reference is timed on its first REF_TOKENS["long"] tokens and scaled linearly to T
 (its cost per token is constant); everything else runs on the full shapes. The chunked form is timed
@@ -26,13 +31,18 @@ from drwkv import ops, reference  # noqa: E402
 
 SHAPES = {"train": (64, 60, 2, 64), "long": (8, 2048, 8, 64)}
 REF_TOKENS = {"train": 60, "long": 128}
-CHUNK_CONFIGS = {"train": [(32, 8), (64, 8), (16, 4)], "long": [(32, 8), (64, 8)]}
+# (chunk, sub-chunk) configurations of the chunked form: the fastest ones in a sweep on this machine
+# (at the long shape each forward+backward takes tens of seconds, so only the best one is kept).
+CHUNK_CONFIGS = {"train": [(32, 4), (16, 8), (16, 4), (64, 8)], "long": [(64, 8)]}
 MM_SIZE = 2048
 # rounds per (shape, implementation): enough for a stable minimum without making the run long.
 ROUNDS = {("train", "kernel"): 30, ("long", "kernel"): 5, ("train", "chunked"): 5, ("long", "chunked"): 2,
           ("train", "reference"): 3, ("long", "reference"): 3}
 
 RESULTS: dict = {}  # (op, shape, impl, mode) -> seconds (minimum), impl "chunked c/s" per config
+
+if os.environ.get("DRWKV_BENCH_THREADS"):
+    torch.set_num_threads(int(os.environ["DRWKV_BENCH_THREADS"]))
 
 
 def make_inputs(op, shape, T=None, requires_grad=False):
@@ -105,7 +115,10 @@ def test_torch_mm_float32(benchmark):
 
 
 def ratio_table() -> list[str]:
-    lines = [f"WKV5/WKV6 ratios (minimum times, {torch.get_num_threads()} threads)"]
+    timer = getattr(ratio_table, "timer", "time.perf_counter")
+    load = " / ".join(f"{x:.1f}" for x in os.getloadavg())
+    lines = [f"WKV5/WKV6 ratios (minimum times, {torch.get_num_threads()} threads, timer {timer}, "
+             f"load average {load})"]
     head = "op   shape mode     kernel ms  best chunked ms (c/sub)  reference ms  x chunked  x reference"
     lines.append(head)
     for op in ("wkv5", "wkv6"):
@@ -145,6 +158,7 @@ def ratio_table() -> list[str]:
 @pytest.fixture(scope="module", autouse=True)
 def print_ratio_table(request):
     yield
+    ratio_table.timer = request.config.getoption("benchmark_timer", None) or "time.perf_counter"
     reporter = request.config.pluginmanager.get_plugin("terminalreporter")
     lines = ratio_table()
     for line in lines:
