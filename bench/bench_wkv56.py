@@ -114,6 +114,50 @@ def test_torch_mm_float32(benchmark):
     RESULTS["mm"] = benchmark.stats.stats.min
 
 
+INTERLEAVED_ROUNDS = int(os.environ.get("DRWKV_BENCH_INTERLEAVED_ROUNDS", "8"))
+INTERLEAVED: dict = {}  # (op, mode) -> {impl: [seconds per round]}
+
+
+@pytest.mark.parametrize("op", ["wkv5", "wkv6"])
+@pytest.mark.parametrize("mode", ["fwd", "fwd+bwd"])
+def test_interleaved_training_shape(benchmark, op, mode):
+    """Kernel, best chunked configuration and reference called in turn, round after round, at the
+    training shape: on a shared machine every implementation then sees the same load, so these ratios
+    are fairer than ones between benchmarks run minutes apart. pytest-benchmark times whole rounds;
+    each implementation's call is timed with perf_counter inside the round."""
+    import time
+
+    impls = ["kernel", f"chunked {CHUNK_CONFIGS['train'][0][0]}/{CHUNK_CONFIGS['train'][0][1]}", "reference"]
+    calls = {}
+    for impl in impls:
+        fn = implementation(op, impl)
+        inputs = make_inputs(op, "train", requires_grad=(mode == "fwd+bwd"))
+        if mode == "fwd":
+            calls[impl] = (lambda fn=fn, inputs=inputs: fn(*inputs))
+        else:
+            calls[impl] = (
+                lambda fn=fn, inputs=inputs: torch.autograd.grad(sum(o.sum() for o in fn(*inputs)), inputs)
+            )
+    times = {impl: [] for impl in impls}
+
+    def one_round():
+        for impl in impls[1:]:
+            start = time.perf_counter()
+            with torch.set_grad_enabled(mode == "fwd+bwd"):
+                calls[impl]()
+            times[impl].append(time.perf_counter() - start)
+        start = time.perf_counter()
+        with torch.set_grad_enabled(mode == "fwd+bwd"):
+            calls["kernel"]()
+        times["kernel"].append(time.perf_counter() - start)
+
+    benchmark.group = f"interleaved {op} train {mode}"
+    benchmark.pedantic(one_round, rounds=INTERLEAVED_ROUNDS, iterations=1, warmup_rounds=1)
+    for impl in impls:  # the warm-up round is not counted
+        times[impl] = times[impl][1:]
+    INTERLEAVED[(op, mode)] = times
+
+
 def ratio_table() -> list[str]:
     timer = getattr(ratio_table, "timer", "time.perf_counter")
     load = " / ".join(f"{x:.1f}" for x in os.getloadavg())
@@ -142,6 +186,19 @@ def ratio_table() -> list[str]:
                     + (f"  {best[1] / kern:9.1f}" if best else f"  {'-':>9s}")
                     + (f"  {refr / kern:11.1f}" if refr else "")
                 )
+    if INTERLEAVED:
+        import statistics
+
+        lines.append("interleaved rounds at the training shape (same load for all): kernel ms, ratios min / median")
+        for (op, mode), times in sorted(INTERLEAVED.items()):
+            kern = times["kernel"]
+            parts = [f"{op} {mode:8s} kernel {min(kern) * 1e3:7.2f} / {statistics.median(kern) * 1e3:7.2f}"]
+            for impl, ts in times.items():
+                if impl != "kernel":
+                    parts.append(
+                        f"x {impl}: {min(ts) / min(kern):6.1f} / {statistics.median(ts) / statistics.median(kern):6.1f}"
+                    )
+            lines.append("  ".join(parts))
     kern = RESULTS.get(("wkv6", "long", "kernel", "fwd"))
     mm = RESULTS.get("mm")
     if kern and mm:
@@ -159,10 +216,10 @@ def ratio_table() -> list[str]:
 def print_ratio_table(request):
     yield
     ratio_table.timer = request.config.getoption("benchmark_timer", None) or "time.perf_counter"
-    reporter = request.config.pluginmanager.get_plugin("terminalreporter")
     lines = ratio_table()
-    for line in lines:
-        (reporter.write_line if reporter else print)(line)
+    # straight to the terminal: pytest captures sys.stdout while fixtures tear down
+    sys.__stdout__.write("\n" + "\n".join(lines) + "\n")
+    sys.__stdout__.flush()
     out = os.environ.get("DRWKV_BENCH_TABLE")
     if out:
         with open(out, "w") as f:

@@ -115,8 +115,13 @@ struct Simd {
   }
   template <int R, size_t... I>
   static inline vec merge_impl(vec a, vec b, std::index_sequence<I...>) {
+#if defined(__clang__) || __GNUC__ >= 12
     return __builtin_shufflevector(a, b, merge_source<R, false>(I)...) +
            __builtin_shufflevector(a, b, merge_source<R, true>(I)...);
+#else  // older GCC: no __builtin_shufflevector; same result lane by lane
+    auto lane = [&](int src) { return src < lanes ? a[src] : b[src - lanes]; };
+    return vec{(lane(merge_source<R, false>(I)) + lane(merge_source<R, true>(I)))...};
+#endif
   }
 
  public:
