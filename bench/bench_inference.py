@@ -109,6 +109,93 @@ def run_point(method: str, history: int, threads: int, timed_actions: int, budge
     }
 
 
+def run_interleaved(short: int, long: int, window_history: int, timed_actions: int, threads: int) -> dict:
+    """The targets' comparisons, timed A/B in one process: the contenders take turns, so a busy spell
+    of a shared machine slows all of them alike (ratios across the separate processes of the sweep
+    carry that noise). Returns the median latency (ms) of each contender."""
+    import torch
+
+    from drwkv.models import make_model
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+
+    def observation(t):
+        g = torch.Generator().manual_seed(t)
+        return torch.randn(1, STATE_DIM, generator=g), torch.randn(1, generator=g), torch.tensor([t])
+
+    def filled(model, steps, window=None, keep=()):
+        state, kept = model.initial_state(1, window=window), {}
+        for t in range(steps):
+            obs, rtg, timestep = observation(t)
+            action, state = model.step(state, rtg, obs, timestep)
+            state = model.push_action(state, action)
+            if t + 1 in keep:
+                kept[t + 1] = state
+        return state, kept
+
+    def action_after(model, state, steps):
+        rewind = _rewinder(state.backbone)
+        obs, rtg, timestep = observation(steps)
+
+        def act():
+            rewind()
+            action, after = model.step(state, rtg, obs, timestep)
+            model.push_action(after, action)
+
+        return act
+
+    contenders = {}
+    for kind in ("drwkv4", "drwkv5", "drwkv6"):
+        model = make_model(kind, STATE_DIM, ACT_DIM).eval()
+        state, kept = filled(model, long, keep={short, window_history})
+        contenders[f"{kind}-step@{short}"] = action_after(model, kept[short], short)
+        contenders[f"{kind}-step@{window_history}"] = action_after(model, kept[window_history], window_history)
+        contenders[f"{kind}-step@{long}"] = action_after(model, state, long)
+    dt = make_model("dt", STATE_DIM, ACT_DIM).eval()
+    contenders[f"dt-window@{window_history}"] = action_after(dt, filled(dt, window_history, WINDOW)[0], window_history)
+    g = torch.Generator().manual_seed(0)
+    h = window_history
+    history = (torch.randn(1, h, STATE_DIM, generator=g), torch.rand(1, h, ACT_DIM, generator=g) * 2 - 1,
+               torch.randn(1, h, generator=g), torch.arange(h).unsqueeze(0))
+
+    def recompute():
+        with torch.inference_mode():
+            dt(*history)[:, -1]
+
+    # Turns are blocks of consecutive actions (as deployment runs one model in a loop: its weights stay
+    # in cache); the first actions of a block, which reload the weights another contender evicted, are
+    # not timed. The slow recompute takes one action per turn.
+    block, warm_up = 25, 5
+    times = {name: [] for name in contenders}
+    times[f"dt-full@{h}"] = []
+    for _ in range(max(1, timed_actions // (block - warm_up))):
+        for name, act in contenders.items():
+            for i in range(block):
+                start = time.perf_counter()
+                act()
+                if i >= warm_up:
+                    times[name].append(time.perf_counter() - start)
+        recompute()
+        start = time.perf_counter()
+        recompute()
+        times[f"dt-full@{h}"].append(time.perf_counter() - start)
+    return {name: 1e3 * _median(ts) for name, ts in times.items()}
+
+
+def interleaved_targets(medians: dict, short: int, long: int, window_history: int) -> list[tuple[str, bool, str]]:
+    out = []
+    for kind in ("drwkv4", "drwkv5", "drwkv6"):
+        ratio = medians[f"{kind}-step@{long}"] / medians[f"{kind}-step@{short}"]
+        out.append((f"{kind}-step: latency at {long} steps / at {short} steps <= 1.2", ratio <= 1.2, f"{ratio:.2f}x"))
+    for kind in ("drwkv4", "drwkv5", "drwkv6"):
+        ratio = medians[f"dt-full@{window_history}"] / medians[f"{kind}-step@{window_history}"]
+        out.append((f"dt-full / {kind}-step at {window_history} steps >= 20", ratio >= 20, f"{ratio:.0f}x"))
+    ratio = medians[f"drwkv6-step@{window_history}"] / medians[f"dt-window@{window_history}"]
+    out.append((f"drwkv6-step / dt-window (K={WINDOW}) at {window_history} steps <= 1", ratio <= 1.0, f"{ratio:.2f}"))
+    return out
+
+
 def _rewinder(backbone_state):
     from drwkv.models.transformer import KVCache, TokenWindow
 
@@ -179,6 +266,16 @@ def write_csv(rows, path):
         writer.writerows(rows)
 
 
+def read_csv(path) -> list[dict]:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for row in rows:
+        for key, value in row.items():
+            if key != "method":
+                row[key] = float(value) if "." in value or "nan" in value else int(value)
+    return rows
+
+
 def plot(rows, path):
     import matplotlib
 
@@ -241,6 +338,10 @@ def markdown(rows) -> str:
     lines = ["Latency per action (ms, median; history in steps):", "", head, rule]
     for m in methods:
         lines.append(f"| {m} | " + " | ".join(f"{at[(m, h)]['latency_ms']:.3g}" if (m, h) in at else "" for h in lengths) + " |")
+    lines += ["", "CPU time of the process per action (ms, same runs; excludes waiting for a busy core):", "",
+              head, rule]
+    for m in methods:
+        lines.append(f"| {m} | " + " | ".join(f"{at[(m, h)]['cpu_ms']:.3g}" if (m, h) in at else "" for h in lengths) + " |")
     lines += ["", "Peak RSS of the process (MB):", "", head, rule]
     for m in methods:
         lines.append(f"| {m} | " + " | ".join(f"{at[(m, h)]['peak_rss_mb']:.0f}" if (m, h) in at else "" for h in lengths) + " |")
@@ -258,18 +359,38 @@ def main():
     parser.add_argument("--budget", type=float, default=10.0, help="seconds per recompute point (>= 1 action)")
     parser.add_argument("--rounds", type=int, default=3, help="fresh processes per point (best latency kept)")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--no-interleaved", action="store_true", help="skip the interleaved A/B comparison")
+    parser.add_argument("--interleaved-only", action="store_true", help="only the interleaved A/B comparison")
+    parser.add_argument("--from-csv", type=Path, help="rebuild plot and tables from a sweep's CSV")
     parser.add_argument("--point", nargs=2, metavar=("METHOD", "HISTORY"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.point:
         method, history = args.point
         print(json.dumps(run_point(method, int(history), args.threads, args.timed_actions, args.budget)))
         return
-    rows = sweep(args)
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_csv(rows, args.out / "inference.csv")
-    plot(rows, args.out / "inference.png")
-    text = markdown(rows)
-    (args.out / "inference.md").write_text(text)
+    short, long = min(args.lengths), max(args.lengths)
+    mid = min(1000, long)
+    if args.interleaved_only:
+        rows = []
+    elif args.from_csv:  # redo the plot and tables of an earlier sweep
+        rows = read_csv(args.from_csv)
+        plot(rows, args.out / "inference.png")
+    else:
+        rows = sweep(args)
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_csv(rows, args.out / "inference.csv")
+        plot(rows, args.out / "inference.png")
+    text = markdown(rows) if rows else ""
+    if not args.no_interleaved:
+        medians = run_interleaved(short, long, mid, args.timed_actions, args.threads)
+        text += (f"\nInterleaved A/B in one process (median ms per action; turns of 20 timed actions each, "
+                 f"about {args.timed_actions} per contender):\n\n")
+        text += "".join(f"- {name}: {ms:.3f}\n" for name, ms in medians.items())
+        text += "\nTargets (interleaved):\n\n"
+        text += "".join(f"- {'met' if ok else 'MISSED'}: {name}: {value}\n"
+                        for name, ok, value in interleaved_targets(medians, short, long, mid))
+    if rows:
+        (args.out / "inference.md").write_text(text)
     print(text)
 
 
