@@ -17,9 +17,9 @@ just hold the trajectory), times the next actions, and reports its peak resident
     python bench/bench_inference.py --lengths 10 100 --methods drwkv6-step dt-window
 
 Each point runs ``--rounds`` times (rounds interleaved); the table keeps the lowest median latency and
-the highest peak RSS of its rounds. Latency is the median wall-clock time of one action (step + push_action for the recurrent methods, one
-forward for the recompute methods); CPU time of the process is recorded too, as a check on how much a
-busy machine inflated the wall clock. The DT full recompute is quadratic: at long histories it is timed
+the highest peak RSS of its rounds. Latency is the median wall-clock time of one action (step +
+push_action for the recurrent methods, one forward for the recompute methods); CPU time of the process
+is recorded too, as a check on how much a busy machine inflated the wall clock. The DT full recompute is quadratic: at long histories it is timed
 with few repetitions (``repeats`` in the CSV), never extrapolated.
 """
 from __future__ import annotations

@@ -73,7 +73,9 @@ class DecisionModel(nn.Module):
     # Parallel forward (training, and recomputing a history)
     # ------------------------------------------------------------------------------------------------
     def forward(self, states, actions, returns_to_go, timesteps, padding_mask=None):
-        states, actions, returns_to_go, timesteps = self._check_sequence(states, actions, returns_to_go, timesteps)
+        states, actions, returns_to_go, timesteps = self._check_sequence(
+            states, actions, returns_to_go, timesteps
+        )
         if padding_mask is not None:
             mask = self._check_padding(padding_mask, timesteps.shape)
             states = torch.where(mask[..., None], states, 0.0)
@@ -140,11 +142,15 @@ class DecisionModel(nn.Module):
             raise ValueError(f"states must be (B, K, {c.state_dim}), got {tuple(states.shape)}")
         B, K, _ = states.shape
         if actions.shape != (B, K, c.act_dim):
-            raise ValueError(f"actions must be (B, K, {c.act_dim}) = {(B, K, c.act_dim)}, got {tuple(actions.shape)}")
+            raise ValueError(
+                f"actions must be (B, K, {c.act_dim}) = {(B, K, c.act_dim)}, got {tuple(actions.shape)}"
+            )
         if returns_to_go.shape == (B, K):
             returns_to_go = returns_to_go.unsqueeze(-1)
         if returns_to_go.shape != (B, K, 1):
-            raise ValueError(f"returns_to_go must be (B, K) or (B, K, 1) = {(B, K)}, got {tuple(returns_to_go.shape)}")
+            raise ValueError(
+                f"returns_to_go must be (B, K) or (B, K, 1) = {(B, K)}, got {tuple(returns_to_go.shape)}"
+            )
         if timesteps.shape != (B, K):
             raise ValueError(f"timesteps must be (B, K) = {(B, K)}, got {tuple(timesteps.shape)}")
         _check_timesteps(timesteps)
