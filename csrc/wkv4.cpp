@@ -99,37 +99,60 @@ inline void prefetch_row(const scalar_t* row) {
 // exp(-|d|) factors (output shift, state shift).
 constexpr int kHistoryRows = 5;
 
-// Runs the recurrence over all T steps of block (b, c0). kRecordOnly (the backward's replay) skips the
-// outputs and instead records `history` (T x kHistoryRows x W).
-template <bool kRecordOnly, typename scalar_t>
-void scan_block(const Inputs<scalar_t>& in, int64_t b, int64_t c0, scalar_t* y, scalar_t* state_out,
-                scalar_t* history, const scalar_t* grad_y = nullptr) {
+// The backward replays and reverses time in segments of this many steps, from states checkpointed at the
+// segment starts, so its history stays small (160 KiB per block, in L2) whatever T is.
+constexpr int64_t kSegment = 128;
+
+enum class Scan {
+  kOutput,      // the forward: y and the final state
+  kRecord,      // the backward's replay of one segment: history (steps x kHistoryRows x W)
+  kCheckpoint,  // the backward's first pass: the state (3 x W) at every segment start
+};
+
+// Runs the recurrence of block (b, c0) over steps [t_begin, t_end), starting from the state whose aa, bb,
+// pp rows start at `state` and lie `stride` apart (the (B,3,C) input, or a checkpoint).
+template <Scan kMode, typename scalar_t>
+void scan_block(const Inputs<scalar_t>& in, int64_t b, int64_t c0, const scalar_t* state, int64_t stride,
+                int64_t t_begin, int64_t t_end, scalar_t* y, scalar_t* state_out, scalar_t* record,
+                const scalar_t* grad_y) {
   constexpr int W = kLanes<scalar_t>;
   const int64_t T = in.T, C = in.C, n = std::min<int64_t>(W, C - c0);
   alignas(64) scalar_t aa[W], bb[W], pp[W], lw[W], u[W], kt[W], vt[W], yt[W], d[2 * W], ex[2 * W];
-  const scalar_t* s = in.state + b * 3 * C + c0;
-  load<W>(aa, s, n, scalar_t(0));
-  load<W>(bb, s + C, n, scalar_t(1));  // bb = 1 keeps the padding lanes' denominators positive
-  load<W>(pp, s + 2 * C, n, scalar_t(0));
+  load<W>(aa, state, n, scalar_t(0));
+  load<W>(bb, state + stride, n, scalar_t(1));  // bb = 1 keeps the padding lanes' denominators positive
+  load<W>(pp, state + 2 * stride, n, scalar_t(0));
   load_constants<W>(in, c0, n, lw, u);
 
-  for (int64_t t = 0; t < T; ++t) {
+  for (int64_t t = t_begin; t < t_end; ++t) {
     const int64_t offset = (b * T + t) * C + c0;
-    if (t + kPrefetchSteps < T) {
+    if (t + kPrefetchSteps < t_end) {
       prefetch_row<W>(in.k + offset + kPrefetchSteps * C);
       prefetch_row<W>(in.v + offset + kPrefetchSteps * C);
       // The replay also pulls in the block's grad_y rows, which the reverse scan reads next.
-      if constexpr (kRecordOnly) prefetch_row<W>(grad_y + offset + kPrefetchSteps * C);
+      if constexpr (kMode == Scan::kRecord) prefetch_row<W>(grad_y + offset + kPrefetchSteps * C);
     }
     load<W>(kt, in.k + offset, n, scalar_t(0));
     load<W>(vt, in.v + offset, n, scalar_t(0));
-    for (int i = 0; i < W; ++i) {
-      d[i] = pp[i] - (u[i] + kt[i]);
-      d[W + i] = pp[i] + lw[i] - kt[i];
+    if constexpr (kMode == Scan::kCheckpoint) {
+      if ((t - t_begin) % kSegment == 0) {
+        scalar_t* checkpoint = record + ((t - t_begin) / kSegment) * 3 * W;
+        for (int i = 0; i < W; ++i) {
+          checkpoint[i] = aa[i];
+          checkpoint[W + i] = bb[i];
+          checkpoint[2 * W + i] = pp[i];
+        }
+      }
+      for (int i = 0; i < W; ++i) d[W + i] = pp[i] + lw[i] - kt[i];
+      exp_neg_abs<W>(ex + W, d + W);  // only the state update's factor is needed
+    } else {
+      for (int i = 0; i < W; ++i) {
+        d[i] = pp[i] - (u[i] + kt[i]);
+        d[W + i] = pp[i] + lw[i] - kt[i];
+      }
+      exp_neg_abs<2 * W>(ex, d);
     }
-    exp_neg_abs<2 * W>(ex, d);
-    if constexpr (kRecordOnly) {  // the reverse scan reads these instead of recomputing the exps
-      scalar_t* h = history + t * kHistoryRows * W;
+    if constexpr (kMode == Scan::kRecord) {  // the reverse scan reads these instead of recomputing the exps
+      scalar_t* h = record + (t - t_begin) * kHistoryRows * W;
       for (int i = 0; i < W; ++i) {
         h[i] = aa[i];
         h[W + i] = bb[i];
@@ -137,7 +160,8 @@ void scan_block(const Inputs<scalar_t>& in, int64_t b, int64_t c0, scalar_t* y, 
         h[3 * W + i] = ex[i];
         h[4 * W + i] = ex[W + i];
       }
-    } else {
+    }
+    if constexpr (kMode == Scan::kOutput) {
       for (int i = 0; i < W; ++i) {  // output: shift by max(pp, u + k)
         const bool shift_k = d[i] < 0;
         const scalar_t e1 = shift_k ? ex[i] : scalar_t(1), e2 = shift_k ? scalar_t(1) : ex[i];
@@ -154,13 +178,24 @@ void scan_block(const Inputs<scalar_t>& in, int64_t b, int64_t c0, scalar_t* y, 
       pp[i] = shift_k ? kt[i] : pp[i] + lw[i];
     }
   }
-  if constexpr (!kRecordOnly) {
+  if constexpr (kMode == Scan::kOutput) {
     scalar_t* so = state_out + b * 3 * C + c0;
     store<W>(so, aa, n);
     store<W>(so + C, bb, n);
     store<W>(so + 2 * C, pp, n);
   }
 }
+
+// Scratch of one thread's backward blocks: a segment's history and the checkpoints.
+template <typename scalar_t>
+struct BackwardScratch {
+  std::vector<scalar_t> history, checkpoints;
+  explicit BackwardScratch(int64_t T) {
+    constexpr int W = kLanes<scalar_t>;
+    history.resize(static_cast<size_t>(std::min(T, kSegment) * kHistoryRows * W));
+    checkpoints.resize(static_cast<size_t>((T + kSegment - 1) / kSegment * 3 * W));
+  }
+};
 
 template <typename scalar_t>
 struct Grads {  // contiguous incoming gradients and outgoing gradient buffers of one backward call
@@ -178,10 +213,16 @@ struct Grads {  // contiguous incoming gradients and outgoing gradient buffers o
 // (d y / d q = 0), so only the state update's shift choice routes gradient (to pp + lw or to k).
 template <typename scalar_t>
 void backward_block(const Inputs<scalar_t>& in, const Grads<scalar_t>& g, int64_t b, int64_t c0,
-                    scalar_t* history) {
+                    BackwardScratch<scalar_t>& scratch) {
   constexpr int W = kLanes<scalar_t>;
   const int64_t T = in.T, C = in.C, n = std::min<int64_t>(W, C - c0);
-  scan_block<true>(in, b, c0, static_cast<scalar_t*>(nullptr), static_cast<scalar_t*>(nullptr), history, g.gy);
+  const int64_t segments = (T + kSegment - 1) / kSegment;
+  const scalar_t* state0 = in.state + b * 3 * C + c0;
+  if (segments > 1) {
+    scan_block<Scan::kCheckpoint>(in, b, c0, state0, C, 0, T, static_cast<scalar_t*>(nullptr),
+                                  static_cast<scalar_t*>(nullptr), scratch.checkpoints.data(),
+                                  static_cast<const scalar_t*>(nullptr));
+  }
 
   alignas(64) scalar_t lw[W], u[W], kt[W], vt[W], gyt[W], gkt[W], gvt[W], d[2 * W];
   alignas(64) scalar_t gaa[W], gbb[W], gpp[W], glw[W], gu[W];
@@ -192,50 +233,61 @@ void backward_block(const Inputs<scalar_t>& in, const Grads<scalar_t>& g, int64_
   load<W>(gpp, gs + 2 * C, n, scalar_t(0));
   for (int i = 0; i < W; ++i) glw[i] = gu[i] = 0;
 
-  for (int64_t t = T - 1; t >= 0; --t) {
-    const int64_t offset = (b * T + t) * C + c0;
-    if (t >= kPrefetchSteps) {
-      prefetch_row<W>(in.k + offset - kPrefetchSteps * C);
-      prefetch_row<W>(in.v + offset - kPrefetchSteps * C);
-      prefetch_row<W>(g.gy + offset - kPrefetchSteps * C);
+  for (int64_t segment = segments - 1; segment >= 0; --segment) {
+    const int64_t t_begin = segment * kSegment, t_end = std::min(T, t_begin + kSegment);
+    if (segment == 0) {
+      scan_block<Scan::kRecord>(in, b, c0, state0, C, t_begin, t_end, static_cast<scalar_t*>(nullptr),
+                                static_cast<scalar_t*>(nullptr), scratch.history.data(), g.gy);
+    } else {
+      scan_block<Scan::kRecord>(in, b, c0, scratch.checkpoints.data() + segment * 3 * W, W, t_begin, t_end,
+                                static_cast<scalar_t*>(nullptr), static_cast<scalar_t*>(nullptr),
+                                scratch.history.data(), g.gy);
     }
-    load<W>(kt, in.k + offset, n, scalar_t(0));
-    load<W>(vt, in.v + offset, n, scalar_t(0));
-    load<W>(gyt, g.gy + offset, n, scalar_t(0));
-    const scalar_t* aa = history + t * kHistoryRows * W;
-    const scalar_t* bb = aa + W;
-    const scalar_t* pp = aa + 2 * W;
-    const scalar_t* ex = aa + 3 * W;  // exp(-|d|) of the output shift, then of the state shift
-    for (int i = 0; i < W; ++i) {
-      d[i] = pp[i] - (u[i] + kt[i]);
-      d[W + i] = pp[i] + lw[i] - kt[i];
+    for (int64_t t = t_end - 1; t >= t_begin; --t) {
+      const int64_t offset = (b * T + t) * C + c0;
+      if (t >= t_begin + kPrefetchSteps) {
+        prefetch_row<W>(in.k + offset - kPrefetchSteps * C);
+        prefetch_row<W>(in.v + offset - kPrefetchSteps * C);
+        prefetch_row<W>(g.gy + offset - kPrefetchSteps * C);
+      }
+      load<W>(kt, in.k + offset, n, scalar_t(0));
+      load<W>(vt, in.v + offset, n, scalar_t(0));
+      load<W>(gyt, g.gy + offset, n, scalar_t(0));
+      const scalar_t* aa = scratch.history.data() + (t - t_begin) * kHistoryRows * W;
+      const scalar_t* bb = aa + W;
+      const scalar_t* pp = aa + 2 * W;
+      const scalar_t* ex = aa + 3 * W;  // exp(-|d|) of the output shift, then of the state shift
+      for (int i = 0; i < W; ++i) {
+        d[i] = pp[i] - (u[i] + kt[i]);
+        d[W + i] = pp[i] + lw[i] - kt[i];
+      }
+      for (int i = 0; i < W; ++i) {
+        // Output y = (e1 aa + e2 v) / (e1 bb + e2).
+        const bool out_k = d[i] < 0;
+        const scalar_t e1 = out_k ? ex[i] : scalar_t(1), e2 = out_k ? scalar_t(1) : ex[i];
+        const scalar_t inv_den = scalar_t(1) / (e1 * bb[i] + e2);
+        const scalar_t y = (e1 * aa[i] + e2 * vt[i]) * inv_den;
+        const scalar_t gn = gyt[i] * inv_den;     // d loss / d numerator
+        const scalar_t guk = gn * e2 * (vt[i] - y);  // d loss / d (u + k) through y
+        // State update aa' = f1 aa + f2 v, bb' = f1 bb + f2, pp' = max(pp + lw, k).
+        const bool state_k = d[W + i] < 0;
+        const scalar_t f1 = state_k ? ex[W + i] : scalar_t(1), f2 = state_k ? scalar_t(1) : ex[W + i];
+        const scalar_t via_f1 = (gaa[i] * aa[i] + gbb[i] * bb[i]) * f1;  // d loss / d (pp + lw) through f1
+        const scalar_t via_f2 = (gaa[i] * vt[i] + gbb[i]) * f2;          // d loss / d k through f2
+        // The shift q = pp' takes gpp' minus what f1 and f2 (both exp(. - q)) give back; it goes to the max.
+        const scalar_t g_pplw = state_k ? via_f1 : gpp[i] - via_f2;
+        const scalar_t g_k_state = state_k ? gpp[i] - via_f1 : via_f2;
+        gkt[i] = guk + g_k_state;
+        gvt[i] = gn * e2 + gaa[i] * f2;
+        gaa[i] = gn * e1 + gaa[i] * f1;
+        gbb[i] = gbb[i] * f1 - gn * y * e1;
+        gpp[i] = g_pplw - guk;  // y's shift-invariance: d y / d pp = -d y / d (u + k)
+        glw[i] += g_pplw;
+        gu[i] += guk;
+      }
+      store<W>(g.gk + offset, gkt, n);
+      store<W>(g.gv + offset, gvt, n);
     }
-    for (int i = 0; i < W; ++i) {
-      // Output y = (e1 aa + e2 v) / (e1 bb + e2).
-      const bool out_k = d[i] < 0;
-      const scalar_t e1 = out_k ? ex[i] : scalar_t(1), e2 = out_k ? scalar_t(1) : ex[i];
-      const scalar_t inv_den = scalar_t(1) / (e1 * bb[i] + e2);
-      const scalar_t y = (e1 * aa[i] + e2 * vt[i]) * inv_den;
-      const scalar_t gn = gyt[i] * inv_den;     // d loss / d numerator
-      const scalar_t guk = gn * e2 * (vt[i] - y);  // d loss / d (u + k) through y
-      // State update aa' = f1 aa + f2 v, bb' = f1 bb + f2, pp' = max(pp + lw, k).
-      const bool state_k = d[W + i] < 0;
-      const scalar_t f1 = state_k ? ex[W + i] : scalar_t(1), f2 = state_k ? scalar_t(1) : ex[W + i];
-      const scalar_t via_f1 = (gaa[i] * aa[i] + gbb[i] * bb[i]) * f1;  // d loss / d (pp + lw) through f1
-      const scalar_t via_f2 = (gaa[i] * vt[i] + gbb[i]) * f2;          // d loss / d k through f2
-      // The shift q = pp' takes gpp' minus what f1 and f2 (both exp(. - q)) give back; it goes to the max.
-      const scalar_t g_pplw = state_k ? via_f1 : gpp[i] - via_f2;
-      const scalar_t g_k_state = state_k ? gpp[i] - via_f1 : via_f2;
-      gkt[i] = guk + g_k_state;
-      gvt[i] = gn * e2 + gaa[i] * f2;
-      gaa[i] = gn * e1 + gaa[i] * f1;
-      gbb[i] = gbb[i] * f1 - gn * y * e1;
-      gpp[i] = g_pplw - guk;  // y's shift-invariance: d y / d pp = -d y / d (u + k)
-      glw[i] += g_pplw;
-      gu[i] += guk;
-    }
-    store<W>(g.gk + offset, gkt, n);
-    store<W>(g.gv + offset, gvt, n);
   }
   scalar_t* gs0 = g.gstate0 + b * 3 * C + c0;
   store<W>(gs0, gaa, n);
@@ -283,7 +335,9 @@ void forward_all(const Inputs<scalar_t>& in, scalar_t* y, scalar_t* state_out) {
   const int threads = num_threads_for(in.B * in.T * in.C);
 #pragma omp parallel for num_threads(threads) schedule(dynamic) if (threads > 1)
   for (int64_t item = 0; item < in.B * blocks; ++item) {
-    scan_block<false>(in, item / blocks, (item % blocks) * W, y, state_out, static_cast<scalar_t*>(nullptr));
+    const int64_t b = item / blocks, c0 = (item % blocks) * W;
+    scan_block<Scan::kOutput>(in, b, c0, in.state + b * 3 * in.C + c0, in.C, 0, in.T, y, state_out,
+                              static_cast<scalar_t*>(nullptr), static_cast<const scalar_t*>(nullptr));
   }
 }
 
@@ -295,10 +349,10 @@ void backward_all(const Inputs<scalar_t>& in, const Grads<scalar_t>& g, scalar_t
   const int threads = num_threads_for(B * in.T * C);
 #pragma omp parallel num_threads(threads) if (threads > 1)
   {
-    std::vector<scalar_t> history(static_cast<size_t>(in.T) * kHistoryRows * W);  // one per thread, reused per block
+    BackwardScratch<scalar_t> scratch(in.T);  // one per thread, reused per block
 #pragma omp for schedule(dynamic)
     for (int64_t item = 0; item < B * blocks; ++item) {
-      backward_block(in, g, item / blocks, (item % blocks) * W, history.data());
+      backward_block(in, g, item / blocks, (item % blocks) * W, scratch);
     }
   }
   // Row 0, then row 1, ...: a fixed order, so gw and gu do not depend on how rows were spread over threads

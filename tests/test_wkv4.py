@@ -75,7 +75,9 @@ def test_gradcheck_with_empty_state_as_input(gen):
     assert torch.isfinite(state.grad).all()
 
 
-SHAPES = [(1, 1, 1), (1, 1, 128), (2, 7, 5), (3, 16, 64), (1, 40, 65), (4, 9, 131), (2, 3, 200), (5, 12, 33)]
+# T = 260 spans three of the backward's 128-step segments (replayed from checkpoints).
+SHAPES = [(1, 1, 1), (1, 1, 128), (2, 7, 5), (3, 16, 64), (1, 40, 65), (4, 9, 131), (2, 3, 200), (5, 12, 33),
+          (1, 260, 3)]
 
 
 @pytest.mark.parametrize("shape", SHAPES, ids=lambda s: "x".join(map(str, s)))
