@@ -3,8 +3,9 @@
 All episodes of an evaluation run side by side as one batch (one environment each, stepped in lock
 step), so the model's per-step cost is paid once per step for the whole batch. Episode ``i`` resets
 with seed ``seed + i``: an evaluation is exactly reproducible and independent of the training seed.
-The return-to-go fed to the model starts at the target return and falls by each reward received
-(Decision Transformer's conditioning), scaled as in training.
+DT keeps a K-step window, DRWKV its recurrent state (see ``history_kwargs``). The return-to-go fed to
+the model starts at the target return and falls by each reward received (Decision Transformer's
+conditioning), scaled as in training.
 """
 from __future__ import annotations
 
@@ -49,6 +50,15 @@ def _envs(env_id: str, count: int, env_kwargs: dict | None) -> list[gym.Env]:
     return pool[:count]
 
 
+def history_kwargs(model) -> dict:
+    """How much history the policy keeps. Decision-RWKV carries its fixed-size recurrent state through the
+    whole episode (the point of the model); the Decision Transformer attends over the last K steps, the
+    context it was trained with, as CORL evaluates it (beyond K its attention would see spans it never
+    saw in training)."""
+    config = model.config
+    return {"window": config.context_len} if config.kind == "dt" else {}
+
+
 def _success(info: dict) -> bool | None:
     for key in ("success", "is_success"):
         if key in info:
@@ -69,7 +79,7 @@ def evaluate(model, env_id: str, normalizer: StateNormalizer, reward_scale: floa
         high = torch.as_tensor(envs[0].action_space.high, dtype=torch.float32)
         obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]).astype(np.float32)
         model.eval()
-        state = model.initial_state(episodes)
+        state = model.initial_state(episodes, **history_kwargs(model))
         returns = np.zeros(episodes, np.float64)
         lengths = np.zeros(episodes, np.int64)
         successes: list[bool | None] = [None] * episodes
