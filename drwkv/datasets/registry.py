@@ -33,9 +33,8 @@ def gym_id(key: str) -> str:
 
 
 def make_env(key: str, **kwargs) -> gym.Env:
+    # The D'Claw ids are registered by `import drwkv`, which importing this module has already done.
     env_id = gym_id(key)
-    if env_id.startswith("drwkv/"):
-        import drwkv  # noqa: F401  (registers the D'Claw environments)
     try:
         return gym.make(env_id, **kwargs)
     except gym.error.Error as error:
