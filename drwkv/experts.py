@@ -178,6 +178,7 @@ def _callbacks(args, workdir: Path, progress: dict):
 
 
 def train(args) -> dict:
+    import stable_baselines3
     import torch
     from stable_baselines3 import SAC
     from stable_baselines3.common.monitor import Monitor
@@ -247,7 +248,7 @@ def train(args) -> dict:
         "name": args.name,
         "env": args.env,
         "env_id": gym_id(args.env),
-        "algorithm": "SAC (stable-baselines3 " + __import__("stable_baselines3").__version__ + ")",
+        "algorithm": f"SAC (stable-baselines3 {stable_baselines3.__version__})",
         "hyperparameters": {
             "seed": args.seed, "learning_rate": args.learning_rate, "buffer_size": args.buffer_size,
             "learning_starts": args.learning_starts, "batch_size": args.batch_size, "gamma": args.gamma,
