@@ -41,7 +41,8 @@ class RolloutResult:
                 "timeouts": self.timeouts}
 
 
-def _success(info: dict) -> bool | None:
+def reported_success(info: dict) -> bool | None:
+    """The success flag an environment puts in ``info`` (``success`` or ``is_success``), if any."""
     for key in ("success", "is_success"):
         if key in info:
             return bool(info[key])
@@ -125,7 +126,7 @@ def _rollout(make_env, actor, seed, episodes, min_steps, sample, batch, progress
             state["trunc"].append(bool(truncated))
             state["current"] = next_observation
             if terminated or truncated:
-                state["success"] = _success(info)
+                state["success"] = reported_success(info)
                 finished[state["index"]] = state
                 while prefix_episodes in finished and not enough():
                     length = len(finished[prefix_episodes]["rew"])

@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from drwkv.datasets.rollouts import reported_success
 from drwkv.training.segments import StateNormalizer
 
 
@@ -59,13 +60,6 @@ def history_kwargs(model) -> dict:
     return {"window": config.context_len} if config.kind == "dt" else {}
 
 
-def _success(info: dict) -> bool | None:
-    for key in ("success", "is_success"):
-        if key in info:
-            return bool(info[key])
-    return None
-
-
 @torch.inference_mode()
 def evaluate(model, env_id: str, normalizer: StateNormalizer, reward_scale: float, target_return: float,
              episodes: int, seed: int, env_kwargs: dict | None = None) -> EvalResult:
@@ -100,7 +94,7 @@ def evaluate(model, env_id: str, normalizer: StateNormalizer, reward_scale: floa
                 lengths[i] += 1
                 if terminated or truncated:
                     active[i] = False
-                    successes[i] = _success(info)
+                    successes[i] = reported_success(info)
             t += 1
     finally:
         model.train(was_training)
