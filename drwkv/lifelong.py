@@ -23,7 +23,7 @@ import torch
 
 from drwkv.models import make_model
 from drwkv.models.config import KINDS
-from drwkv.training.config import config_from_args
+from drwkv.training.config import config_from_args, model_kwargs
 from drwkv.training.datasets import open_dataset
 from drwkv.training.evaluation import evaluate
 from drwkv.training.ewc import EWC
@@ -134,9 +134,7 @@ class LifelongRun:
         self.env_ids = [d.metadata.env_id for d in self.datasets]
         obs_dim, act_dim = dims.pop()
         torch.manual_seed(c.seed)
-        model = make_model(c.kind, obs_dim, act_dim, embed_dim=c.embed_dim, n_layers=c.n_layers,
-                           n_heads=c.n_heads, head_size=c.head_size, dropout=c.dropout,
-                           context_len=c.context_len, max_ep_len=c.max_ep_len)
+        model = make_model(c.kind, obs_dim, act_dim, **model_kwargs(c))
         self.trainer = Trainer(model, self.samplers[0], batch_size=c.batch_size, learning_rate=c.learning_rate,
                                weight_decay=c.weight_decay, betas=c.betas, warmup_steps=c.warmup_steps,
                                grad_clip=c.grad_clip, seed=c.seed)

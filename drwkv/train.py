@@ -22,7 +22,7 @@ import torch
 
 from drwkv.datasets import TrajectoryDataset
 from drwkv.models import make_model
-from drwkv.training.config import CORL_TARGET_RETURNS, TrainConfig, config_from_args
+from drwkv.training.config import CORL_TARGET_RETURNS, TrainConfig, config_from_args, model_kwargs
 from drwkv.training.datasets import open_dataset
 from drwkv.training.evaluation import EvalResult, evaluate
 from drwkv.training.segments import SegmentSampler, StateNormalizer
@@ -84,8 +84,7 @@ def prepare(config: TrainConfig) -> Run:
     sampler = SegmentSampler(dataset, config.context_len, config.reward_scale, normalizer,
                              max_timestep=config.max_ep_len - 1)
     torch.manual_seed(config.seed)
-    model = make_model(config.kind, dataset.obs_dim, dataset.act_dim, **config.model_config(
-        dataset.obs_dim, dataset.act_dim))
+    model = make_model(config.kind, dataset.obs_dim, dataset.act_dim, **model_kwargs(config))
     trainer = Trainer(model, sampler, batch_size=config.batch_size, learning_rate=config.learning_rate,
                       weight_decay=config.weight_decay, betas=config.betas, warmup_steps=config.warmup_steps,
                       grad_clip=config.grad_clip, seed=config.seed)

@@ -85,14 +85,17 @@ class TrainConfig:
             return Path(self.out)
         return Path("runs") / Path(self.dataset).name / self.kind / f"seed{self.seed}"
 
-    def model_config(self, state_dim: int, act_dim: int) -> dict[str, Any]:
-        """Keyword arguments for ``drwkv.models.make_model``."""
-        return dict(embed_dim=self.embed_dim, n_layers=self.n_layers, n_heads=self.n_heads,
-                    head_size=self.head_size, dropout=self.dropout, context_len=self.context_len,
-                    max_ep_len=self.max_ep_len)
-
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+# The settings a run passes on to drwkv.models.make_model (shared by TrainConfig and LifelongConfig).
+MODEL_FIELDS = ("embed_dim", "n_layers", "n_heads", "head_size", "dropout", "context_len", "max_ep_len")
+
+
+def model_kwargs(config) -> dict[str, Any]:
+    """Keyword arguments for ``drwkv.models.make_model`` from a run config."""
+    return {name: getattr(config, name) for name in MODEL_FIELDS}
 
 
 # Presets: named bundles of overrides. "quick" is the embedded default of `python -m drwkv.train`.
