@@ -124,16 +124,7 @@ def write_d4rl(dataset: TrajectoryDataset, path: str | os.PathLike, compression:
     partial = path.with_name(path.name + ".partial")
     meta = dataset.metadata
     with h5py.File(partial, "w") as file:
-        arrays = {
-            "observations": dataset.observations,
-            "actions": dataset.actions,
-            "rewards": dataset.rewards,
-            "terminals": dataset.terminals,
-            "timeouts": dataset.timeouts,
-        }
-        if dataset.next_observations is not None:
-            arrays["next_observations"] = dataset.next_observations
-        for key, values in arrays.items():
+        for key, values in dataset.arrays().items():
             # shuffle+gzip compresses float observations well; track_times=False keeps bytes reproducible.
             file.create_dataset(key, data=values, compression=compression,
                                 shuffle=compression is not None, track_times=False)

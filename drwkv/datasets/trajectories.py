@@ -73,16 +73,7 @@ class TrajectoryDataset:
 
     def __post_init__(self) -> None:
         context = f"dataset {self.metadata.name!r}"
-        arrays = {
-            "observations": self.observations,
-            "actions": self.actions,
-            "rewards": self.rewards,
-            "terminals": self.terminals,
-            "timeouts": self.timeouts,
-        }
-        if self.next_observations is not None:
-            arrays["next_observations"] = self.next_observations
-        check_arrays(arrays, context)
+        check_arrays(self.arrays(), context)
         ends = np.flatnonzero(self.terminals | self.timeouts)
         if ends.size == 0:
             raise DatasetError(
@@ -97,6 +88,14 @@ class TrajectoryDataset:
         object.__setattr__(self, "episode_lengths", lengths)
         object.__setattr__(self, "episode_returns", returns)
         object.__setattr__(self, "partial_tail_steps", int(self.num_transitions - (ends[-1] + 1)))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The per-step arrays by their D4RL key (``next_observations`` only where present)."""
+        arrays = {"observations": self.observations, "actions": self.actions, "rewards": self.rewards,
+                  "terminals": self.terminals, "timeouts": self.timeouts}
+        if self.next_observations is not None:
+            arrays["next_observations"] = self.next_observations
+        return arrays
 
     # --- sizes ---------------------------------------------------------------------------------------
     @property
