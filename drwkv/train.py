@@ -42,7 +42,6 @@ class Run:
     normalizer: StateNormalizer
     target_returns: tuple[float, ...]
     trainer: Trainer
-    out: Path
 
 
 def _check_env_matches(dataset: TrajectoryDataset) -> None:
@@ -88,7 +87,7 @@ def prepare(config: TrainConfig) -> Run:
     trainer = Trainer(model, sampler, batch_size=config.batch_size, learning_rate=config.learning_rate,
                       weight_decay=config.weight_decay, betas=config.betas, warmup_steps=config.warmup_steps,
                       grad_clip=config.grad_clip, seed=config.seed)
-    return Run(config, dataset, normalizer, default_targets(config, dataset), trainer, config.run_dir())
+    return Run(config, dataset, normalizer, default_targets(config, dataset), trainer)
 
 
 def _check_resumable(out: Path, config: TrainConfig) -> None:
