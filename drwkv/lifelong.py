@@ -15,6 +15,7 @@ j_lrl.png; a run resumes from the last finished task.
 from __future__ import annotations
 
 import sys
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -25,7 +26,7 @@ from drwkv.models import make_model
 from drwkv.models.config import KINDS
 from drwkv.training.config import config_from_args, model_kwargs
 from drwkv.training.datasets import open_dataset
-from drwkv.training.evaluation import evaluate
+from drwkv.training.evaluation import eval_env_kwargs, evaluate
 from drwkv.training.ewc import EWC
 from drwkv.training.lifelong_metrics import j_lrl, transfer_metrics
 from drwkv.training.replay import POLICIES, ReplayBuffer
@@ -72,6 +73,7 @@ class LifelongConfig:
     # --- evaluation and run --------------------------------------------------------------------------
     eval_episodes: int = 10
     eval_seed: int = 1_000_000
+    dclaw_eval_noise: float = 0.1  # radians of reset noise on the fingers at evaluation (0: the exact task)
     seed: int = 0
     out: str | None = None
     num_threads: int = 0
@@ -93,6 +95,8 @@ class LifelongConfig:
             raise ValueError(f"tasks must be a non-empty order without repeats, got {self.tasks}")
         if self.datasets and len(self.datasets) != len(self.tasks):
             raise ValueError(f"give one dataset per task: {len(self.tasks)} tasks, {len(self.datasets)} datasets")
+        if not 0.0 <= self.dclaw_eval_noise <= 0.5:
+            raise ValueError(f"dclaw_eval_noise must be in [0, 0.5] radians, got {self.dclaw_eval_noise}")
         if not 0.0 <= self.replay_fraction < 1.0:
             raise ValueError(f"replay_fraction must be in [0, 1), got {self.replay_fraction}")
         for name in ("updates_per_task", "batch_size", "eval_episodes", "replay_capacity", "dataset_episodes"):
@@ -144,6 +148,7 @@ class LifelongRun:
         self.returns = np.full((n, n), np.nan)
         self.success = np.full((n, n), np.nan)
         self.stages_done = 0
+        self.eval_seconds = 0.0  # summed over every session of the run, like the trainer's elapsed_s
 
     # --- batches -------------------------------------------------------------------------------------
     def _segments(self, refs: list[tuple[int, int, int]]) -> list[Batch]:
@@ -171,19 +176,22 @@ class LifelongRun:
     # --- evaluation ----------------------------------------------------------------------------------
     def evaluate_all(self, stage: int) -> None:
         c = self.config
+        started = time.perf_counter()
         for j in range(len(c.tasks)):
             result = evaluate(self.trainer.model, self.env_ids[j], self.normalizers[j], c.reward_scale,
-                              self.targets[j], c.eval_episodes, c.eval_seed)
+                              self.targets[j], c.eval_episodes, c.eval_seed,
+                              eval_env_kwargs(self.env_ids[j], c.dclaw_eval_noise))
             self.returns[stage, j] = result.return_mean
             if result.successes is None:
                 raise ValueError(f"environment {self.env_ids[j]} reports no success; lifelong scores need it")
             self.success[stage, j] = result.success_rate
+        self.eval_seconds += time.perf_counter() - started
 
     # --- checkpoints and results ---------------------------------------------------------------------
     def save(self, out: Path) -> None:
         extra = {"stages_done": self.stages_done, "returns": self.returns, "success": self.success,
                  "buffer": self.buffer.state_dict(), "ewc": self.ewc.state_dict() if self.ewc else None,
-                 "config": asdict(self.config)}
+                 "eval_seconds": self.eval_seconds, "config": asdict(self.config)}
         self.trainer.save_checkpoint(out / CHECKPOINT_NAME, extra=extra)
 
     def load(self, out: Path) -> None:
@@ -197,6 +205,7 @@ class LifelongRun:
                              "choose another --out or delete it")
         self.stages_done = int(extra["stages_done"])
         self.returns, self.success = extra["returns"], extra["success"]
+        self.eval_seconds = float(extra.get("eval_seconds", 0.0))
         self.buffer.load_state_dict(extra["buffer"])
         if self.ewc and extra["ewc"]:
             self.ewc.load_state_dict(extra["ewc"])
@@ -216,6 +225,8 @@ class LifelongRun:
             "j_lrl": j_lrl(success) if done else [],
             "mean_success_all_tasks": [float(row.mean()) for row in success],
             "transfer": transfer_metrics(success[:, :done]) if done else None,
+            "train_time_s": round(self.trainer.state.elapsed_s, 2),
+            "eval_time_s": round(self.eval_seconds, 2),
         }
 
     def plot(self, out: Path) -> None:

@@ -24,7 +24,7 @@ from drwkv.datasets import TrajectoryDataset
 from drwkv.models import make_model
 from drwkv.training.config import CORL_TARGET_RETURNS, TrainConfig, config_from_args, model_kwargs
 from drwkv.training.datasets import open_dataset
-from drwkv.training.evaluation import EvalResult, evaluate
+from drwkv.training.evaluation import EvalResult, eval_env_kwargs, evaluate
 from drwkv.training.segments import SegmentSampler, StateNormalizer
 from drwkv.training.trainer import (CHECKPOINT_NAME, CsvLog, Trainer, finite_or_none, plot_curves,
                                     write_json)
@@ -151,7 +151,8 @@ def run(config: TrainConfig) -> dict:
         rows = []
         for target in run_.target_returns:
             result = evaluate(trainer.model, dataset.metadata.env_id, run_.normalizer, config.reward_scale,
-                              target, config.eval_episodes, config.eval_seed)
+                              target, config.eval_episodes, config.eval_seed,
+                              eval_env_kwargs(dataset.metadata.env_id, config.dclaw_eval_noise))
             row = _eval_row(step, result, dataset)
             eval_log.append(row)
             rows.append(row)

@@ -9,6 +9,9 @@ A lean environment over the ``mujoco`` bindings (no mujoco-py, no gymnasium Mujo
   step's change of target is bounded by the joint speed limit (pi rad/s) times the step (0.1 s).
 - 40 substeps of 2.5 ms per step (10 Hz); episodes are truncated after 40 steps, never terminated.
 - fixed task: start at 0, target pi; random task: start in +-pi/3, target pi +- pi/3.
+- ``reset_noise_scale`` (default 0, as in ROBEL): uniform noise of that many radians on the nine finger
+  joints at every reset (the claw then holds that pose until it acts). The fixed task is otherwise fully deterministic, so a
+  deterministic policy would repeat one episode; a little noise makes a success *rate* measurable.
 """
 from __future__ import annotations
 
@@ -43,11 +46,16 @@ class DClawTurnEnv(gym.Env):
 
     def __init__(self, valve: int = 0, randomize: bool = False, render_mode: str | None = None,
                  width: int = 480, height: int = 480, camera: str = "main",
-                 episode_steps: int = EPISODE_STEPS):
+                 episode_steps: int = EPISODE_STEPS, reset_noise_scale: float = 0.0):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"DClawTurnEnv: render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not isinstance(episode_steps, int) or episode_steps < 1:
             raise ValueError(f"DClawTurnEnv: episode_steps must be a positive int, got {episode_steps!r}")
+        if not (isinstance(reset_noise_scale, (int, float)) and math.isfinite(reset_noise_scale)
+                and 0.0 <= reset_noise_scale <= 0.5):
+            raise ValueError("DClawTurnEnv: reset_noise_scale must be a number in [0, 0.5] radians, "
+                             f"got {reset_noise_scale!r}")
+        self.reset_noise_scale = float(reset_noise_scale)
         self.model = mujoco.MjModel.from_xml_string(claw.build_mjcf(valve))  # validates `valve`
         self.valve = int(valve)
         self.randomize = bool(randomize)
@@ -139,8 +147,15 @@ class DClawTurnEnv(gym.Env):
 
         mujoco.mj_resetData(self.model, self.data)
         self._finger_qpos[:] = self.reset_pose
+        if self.reset_noise_scale > 0:
+            # Drawn after the task's own randomness, so noise 0 leaves every seeded episode unchanged.
+            # Fingers only: the fixed task starts exactly pi from its target, where the wrapped angle error
+            # flips sign, so noise on the valve would make half the episodes look like the other direction.
+            self._finger_qpos[:] += self.np_random.uniform(-self.reset_noise_scale, self.reset_noise_scale,
+                                                           NUM_JOINTS)
         self.data.qpos[self._valve_qpos] = start
-        self._target_ctrl[:] = self.reset_pose
+        # The claw holds the pose it starts in (the noisy one, if any), so the noise is not undone at once.
+        np.clip(self._finger_qpos, self._ctrl_low, self._ctrl_high, out=self._target_ctrl)
         self.data.ctrl[:] = self._target_ctrl
         self.model.site_pos[self._target_site, 0] = -self._mark_radius * math.sin(self.target_angle)
         self.model.site_pos[self._target_site, 1] = self._mark_radius * math.cos(self.target_angle)

@@ -332,6 +332,31 @@ def test_reset_seed_makes_episodes_exactly_reproducible():
     b.close()
 
 
+def test_reset_noise_perturbs_only_the_fingers_reproducibly_and_is_held():
+    quiet = gym.make("drwkv/DClawTurnFixed-T3-v0").unwrapped
+    noisy = gym.make("drwkv/DClawTurnFixed-T3-v0", reset_noise_scale=0.2).unwrapped
+    base, _ = quiet.reset(seed=7)
+    starts = []
+    for seed in range(20):
+        obs, _ = noisy.reset(seed=seed)
+        offset = obs[:9] - base[:9]
+        assert np.all(np.abs(offset) <= 0.2 + 1e-6) and np.abs(offset).max() > 0.02
+        np.testing.assert_array_equal(obs[9:], base[9:])  # valve, velocities and error untouched
+        starts.append(obs[:9])
+    assert np.std(np.array(starts), axis=0).min() > 0.05  # spread over the +-0.2 range (std 0.115)
+    again, _ = noisy.reset(seed=3)
+    np.testing.assert_array_equal(again[:9], starts[3])
+    # The commanded targets start at the noisy pose, so the claw holds it rather than snapping back.
+    np.testing.assert_allclose(noisy._target_ctrl, np.clip(again[:9], noisy._ctrl_low, noisy._ctrl_high),
+                               atol=1e-6)
+    # Noise 0 is the plain environment, episode for episode.
+    zero = gym.make("drwkv/DClawTurnFixed-T3-v0", reset_noise_scale=0.0)
+    np.testing.assert_array_equal(_rollout(zero, seed=4)[0], _rollout(quiet, seed=4)[0])
+    for bad in (-0.1, 0.6, float("nan"), "0.1"):
+        with pytest.raises(ValueError, match="reset_noise_scale"):
+            gym.make("drwkv/DClawTurnFixed-T3-v0", reset_noise_scale=bad)
+
+
 # --------------------------------------------------------------------------------------------------
 # physics sanity
 # --------------------------------------------------------------------------------------------------

@@ -51,6 +51,15 @@ def _envs(env_id: str, count: int, env_kwargs: dict | None) -> list[gym.Env]:
     return pool[:count]
 
 
+def eval_env_kwargs(env_id: str, dclaw_reset_noise: float) -> dict:
+    """Keyword arguments for the evaluation environments. The D'Claw fixed task is deterministic, so a
+    deterministic policy would repeat one episode and its "success rate" would be 0 or 1; a little reset
+    noise on the fingers makes it a rate. Other environments keep their own reset noise."""
+    if env_id.startswith("drwkv/DClaw") and dclaw_reset_noise > 0:
+        return {"reset_noise_scale": float(dclaw_reset_noise)}
+    return {}
+
+
 def history_kwargs(model) -> dict:
     """How much history the policy keeps. Decision-RWKV carries its fixed-size recurrent state through the
     whole episode (the point of the model); the Decision Transformer attends over the last K steps, the
