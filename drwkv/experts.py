@@ -2,6 +2,8 @@
 
     python -m drwkv.experts train dclaw-T0 --steps 100000
     python -m drwkv.experts train hopper --steps 300000 --stop-return 1100 --name hopper-medium --snapshot-every 20000
+    python -m drwkv.experts train hopper --name hopper-sac --steps 200000 --snapshot-every 10000
+    python -m drwkv.experts levels hopper --run hopper-sac   # -> hopper-expert, hopper-medium (+ snapshots)
     python -m drwkv.experts evaluate dclaw-T0
     python -m drwkv.experts list
 
@@ -10,6 +12,11 @@ model and replay buffer are checkpointed every ``--checkpoint-every`` steps and 
 command resumes from there. At the end it exports the actor alone to ``drwkv/expert_policies/<name>.npz``
 (numpy weights, a few hundred kB), evaluates that file over ``--eval-episodes`` seeded episodes, and
 writes ``<name>.json`` with the measured success / return and the exact command.
+
+``levels`` turns one locomotion run into D4RL's behaviour levels, so a single SAC run serves all three
+datasets: the snapshot with the best sampled return is the expert, the earlier snapshot whose sampled
+return is nearest a third of it is the medium policy, and the snapshots up to medium are exported for
+medium-replay (D4RL used that run's replay buffer; ours is rollouts of the actors it trained).
 """
 from __future__ import annotations
 
@@ -283,6 +290,82 @@ def train(args) -> dict:
     return report
 
 
+MEDIUM_FRACTION = 1 / 3  # D4RL: medium policies reach about a third of the expert's return
+
+
+def _snapshot_report(args, progress: dict, snap: dict, name: str, role: str, actor: SquashedGaussianActor,
+                     evaluation: dict, out_dir: Path, command: str) -> dict:
+    import stable_baselines3
+
+    total_steps = max(int(progress["steps"]), 1)
+    return {
+        "name": name,
+        "env": args.env,
+        "env_id": gym_id(args.env),
+        "algorithm": f"SAC (stable-baselines3 {stable_baselines3.__version__})",
+        "role": role,
+        "train_steps": int(snap["steps"]),
+        # The run's time is not logged per snapshot; this is its share of the run's measured time.
+        "train_seconds": round(progress["train_seconds"] * snap["steps"] / total_steps, 1),
+        "selected_from": {"run": args.run, "run_steps": int(progress["steps"]), "snapshot": snap["file"],
+                          "quick_eval": {k: snap[k] for k in ("return_mean", "sampled_return_mean") if k in snap},
+                          "run_commands": progress.get("commands", [])},
+        "evaluation": evaluation,
+        "actor_file": policy_path(name, out_dir).name,
+        "actor_sha256": actor.fingerprint(),
+        "command": command,
+    }
+
+
+def select_levels(args) -> dict:
+    """Expert and medium policies (and the medium-replay snapshots) out of one run's snapshots."""
+    workdir = Path(args.workdir or cache_dir(args.cache_dir) / "experts" / f"{args.run}-seed{args.seed}")
+    progress_path = workdir / "progress.json"
+    if not progress_path.is_file():
+        raise SystemExit(f"levels: no run at {workdir} (train it with `python -m drwkv.experts train "
+                         f"{args.env} --name {args.run} --snapshot-every 10000`)")
+    progress = json.loads(progress_path.read_text())
+    snaps = sorted(progress.get("snapshots", []), key=lambda s: s["steps"])
+    if len(snaps) < 3:
+        raise SystemExit(f"levels: {workdir} has {len(snaps)} snapshots; at least 3 are needed "
+                         "(train with --snapshot-every)")
+    key = "sampled_return_mean"  # the datasets hold sampled actions, so levels are judged on them
+    expert = max(snaps, key=lambda s: s[key])
+    earlier = [s for s in snaps if s["steps"] < expert["steps"]]
+    if not earlier:
+        raise SystemExit(f"levels: the best snapshot of {args.run} is its first; train longer")
+    target = MEDIUM_FRACTION * expert[key]
+    medium = min(earlier, key=lambda s: abs(s[key] - target))
+    command = "python -m drwkv.experts " + shlex.join(sys.argv[1:] if args.argv is None else args.argv)
+    out_dir = Path(args.out_dir)
+    reports = {}
+    for role, snap in (("expert", expert), ("medium", medium)):
+        name = f"{args.env}-{role}"
+        actor = SquashedGaussianActor.load(workdir / "snapshots" / snap["file"])
+        print(f"{name}: snapshot at {snap['steps']:,} steps (quick sampled return {snap[key]:.1f}); "
+              f"evaluating over {args.eval_episodes} seeded episodes ...", flush=True)
+        evaluation = evaluate(args.env, actor, episodes=args.eval_episodes)
+        actor.save(policy_path(name, out_dir))
+        reports[role] = _snapshot_report(args, progress, snap, name, role, actor, evaluation, out_dir, command)
+    reports["medium"]["snapshots"] = []
+    for snap in snaps:
+        if snap["steps"] <= medium["steps"]:
+            snap_name = f"{args.env}-medium-snapshot-{snap['steps']:08d}"
+            SquashedGaussianActor.load(workdir / "snapshots" / snap["file"]).save(policy_path(snap_name, out_dir))
+            reports["medium"]["snapshots"].append({**snap, "policy": snap_name})
+    expert_return = reports["expert"]["evaluation"]["sampled"]["return_mean"]
+    reports["medium"]["fraction_of_expert_return"] = (
+        reports["medium"]["evaluation"]["sampled"]["return_mean"] / expert_return if expert_return else None)
+    for role, report in reports.items():
+        (out_dir / f"{report['name']}.json").write_text(json.dumps(report, indent=1) + "\n")
+        sampled = report["evaluation"]["sampled"]
+        print(f"{report['name']}: sampled return {sampled['return_mean']:.1f} +- {sampled['return_std']:.1f} "
+              f"-> {out_dir / (report['name'] + '.json')}", flush=True)
+    print(f"medium reaches {reports['medium']['fraction_of_expert_return']:.2f} of the expert's return; "
+          f"{len(reports['medium']['snapshots'])} snapshots exported for medium-replay", flush=True)
+    return reports
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m drwkv.experts", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -320,6 +403,15 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--net", type=int, nargs="+", default=[256, 256], help="hidden layer sizes")
     t.add_argument("--threads", type=int, default=1, help="torch threads (the machine is shared)")
 
+    lv = sub.add_parser("levels", help="expert, medium and medium-replay policies out of one run's snapshots")
+    lv.add_argument("env", help="hopper, halfcheetah or walker2d (or any env key)")
+    lv.add_argument("--run", required=True, help="the run's --name (its snapshots are in its work folder)")
+    lv.add_argument("--seed", type=int, default=0)
+    lv.add_argument("--workdir", help="the run's folder (default $DRWKV_CACHE/experts/<run>-seed<seed>)")
+    lv.add_argument("--cache-dir", help="cache root (default $DRWKV_CACHE or ~/.cache/drwkv)")
+    lv.add_argument("--out-dir", default=str(POLICY_DIR), help="where the actors and their JSON go")
+    lv.add_argument("--eval-episodes", type=int, default=50)
+
     e = sub.add_parser("evaluate", help="evaluate a committed actor over seeded episodes")
     e.add_argument("env")
     e.add_argument("--name", help="policy name (default: the env key)")
@@ -341,6 +433,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.stop_success is not None and args.target_success is None:
             args.target_success = 0.9
         train(args)
+    elif args.command == "levels":
+        args.argv = argv
+        select_levels(args)
     elif args.command == "evaluate":
         name = args.name or args.env
         actor = SquashedGaussianActor.load(policy_path(name, Path(args.policy_dir)))

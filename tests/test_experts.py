@@ -64,3 +64,32 @@ def test_warm_start_from_another_run(tmp_path, monkeypatch):
     assert report["initialized_from"]["run"] == "Pendulum-v1" and report["train_steps"] == 150
     with pytest.raises(SystemExit, match="--init-from nothing: no checkpoint"):
         experts.main(["train", "Pendulum-v1", "--name", "cold", "--init-from", "nothing", *common])
+
+
+def test_levels_pick_expert_and_medium_from_one_runs_snapshots(tmp_path):
+    out, work = tmp_path / "policies", tmp_path / "work"
+    experts.main(["train", "Pendulum-v1", "--name", "run", "--steps", "500", "--out-dir", str(out), "--workdir",
+                  str(work), "--learning-starts", "100", "--batch-size", "32", "--net", "16", "16",
+                  "--checkpoint-every", "100", "--snapshot-every", "100", "--quick-eval-episodes", "1",
+                  "--eval-episodes", "1"])
+    # Pendulum's returns are negative; give the snapshots known positive ones so "a third" means something.
+    progress = json.loads((work / "progress.json").read_text())
+    assert [s["steps"] for s in progress["snapshots"]] == [100, 200, 300, 400, 500]
+    for snap, value in zip(progress["snapshots"], (10.0, 40.0, 90.0, 300.0, 250.0)):
+        snap["sampled_return_mean"] = value
+    (work / "progress.json").write_text(json.dumps(progress))
+    experts.main(["levels", "Pendulum-v1", "--run", "run", "--workdir", str(work), "--out-dir", str(out),
+                  "--eval-episodes", "2"])
+    expert = json.loads((out / "Pendulum-v1-expert.json").read_text())
+    medium = json.loads((out / "Pendulum-v1-medium.json").read_text())
+    assert expert["train_steps"] == 400 and medium["train_steps"] == 300  # 90 is nearest 300 / 3
+    assert [s["policy"] for s in medium["snapshots"]] == [f"Pendulum-v1-medium-snapshot-{k:08d}"
+                                                          for k in (100, 200, 300)]
+    for name in ("Pendulum-v1-expert", "Pendulum-v1-medium", "Pendulum-v1-medium-snapshot-00000200"):
+        assert (out / f"{name}.npz").is_file()
+    snapshot = SquashedGaussianActor.load(work / "snapshots" / "step00000400.npz")
+    assert expert["actor_sha256"] == snapshot.fingerprint() and expert["evaluation"]["episodes"] == 2
+    assert medium["fraction_of_expert_return"] == pytest.approx(
+        medium["evaluation"]["sampled"]["return_mean"] / expert["evaluation"]["sampled"]["return_mean"])
+    with pytest.raises(SystemExit, match="no run at"):
+        experts.main(["levels", "Pendulum-v1", "--run", "missing", "--workdir", str(tmp_path / "none")])
