@@ -3,6 +3,7 @@
 #include <Python.h>
 #include <torch/library.h>
 
+#include "token_mix.h"
 #include "wkv.h"
 
 extern "C" {
@@ -26,6 +27,10 @@ TORCH_LIBRARY(drwkv, m) {
   m.def(
       "wkv6_backward(Tensor r, Tensor k, Tensor v, Tensor w, Tensor u, Tensor state, Tensor grad_y,"
       " Tensor grad_state) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor)");
+  m.def("token_mix_forward(Tensor x, Tensor prev, Tensor mix, Tensor? lora) -> Tensor");
+  m.def(
+      "token_mix_backward(Tensor x, Tensor prev, Tensor mix, Tensor? lora, Tensor grad_out)"
+      " -> (Tensor, Tensor, Tensor, Tensor)");
 }
 
 TORCH_LIBRARY_IMPL(drwkv, CPU, m) {
@@ -35,4 +40,6 @@ TORCH_LIBRARY_IMPL(drwkv, CPU, m) {
   m.impl("wkv5_backward", &drwkv::wkv5_backward);
   m.impl("wkv6_forward", &drwkv::wkv6_forward);
   m.impl("wkv6_backward", &drwkv::wkv6_backward);
+  m.impl("token_mix_forward", &drwkv::token_mix_forward);
+  m.impl("token_mix_backward", &drwkv::token_mix_backward);
 }

@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from drwkv import ops, reference
+from drwkv.token_mix import token_mix
 
 
 def layer_ratios(layer: int, n_layers: int) -> tuple[float, float]:
@@ -47,13 +48,20 @@ def zigzag(channels: int) -> torch.Tensor:
     return torch.tensor([(i + 1) % 3 - 1 for i in range(channels)], dtype=torch.float32)
 
 
-def token_shift(x: torch.Tensor, prev: torch.Tensor | None) -> torch.Tensor:
-    """The previous token's input at every position: (B,T,C); ``prev`` (B,C) precedes x[:, 0]."""
-    if prev is None:
-        return F.pad(x, (0, 0, 1, -1))
-    if x.shape[1] == 1:
-        return prev.unsqueeze(1)
-    return torch.cat([prev.unsqueeze(1), x[:, :-1]], dim=1)
+class ReluSquare(torch.autograd.Function):
+    """relu(x)^2 with the backward 2 relu(x) g: two passes instead of autograd's pow and threshold chain
+    over the (B*T, hidden) channel-mix activations, the largest tensors of an RWKV block."""
+
+    @staticmethod
+    def forward(ctx, x):
+        r = torch.relu(x)
+        ctx.save_for_backward(r)
+        return r * r
+
+    @staticmethod
+    def backward(ctx, grad):
+        (r,) = ctx.saved_tensors
+        return grad * r * 2.0
 
 
 class StackedLinear(nn.Module):
@@ -91,8 +99,8 @@ class ChannelMix(nn.Module):
 
     def forward(self, x, prev):
         B, T, C = x.shape
-        xk, xr = torch.lerp(token_shift(x, prev).view(1, B * T, C), x.view(1, B * T, C), self.mix)
-        out = torch.sigmoid(self.receptance(xr)) * self.value(torch.relu(self.key(xk)).square())
+        xk, xr = token_mix(x, prev, self.mix).view(2, B * T, C).unbind(0)
+        out = torch.sigmoid(self.receptance(xr)) * self.value(ReluSquare.apply(self.key(xk)))
         return out.view(B, T, C), x[:, -1]
 
 
@@ -117,8 +125,7 @@ class TimeMix4(nn.Module):
 
     def forward(self, x, prev, wkv_state):
         B, T, C = x.shape
-        xs = torch.lerp(token_shift(x, prev).view(1, B * T, C), x.view(1, B * T, C), self.mix)
-        k, v, r = self.kvr(xs).view(3, B, T, C).unbind(0)
+        k, v, r = self.kvr(token_mix(x, prev, self.mix).view(3, B * T, C)).view(3, B, T, C).unbind(0)
         y, wkv_state = self.wkv(k, v, self.time_decay, self.time_first, wkv_state)
         return self.output(torch.sigmoid(r) * y), x[:, -1], wkv_state
 
@@ -145,14 +152,15 @@ class MatrixTimeMix(nn.Module):
         self.output = nn.Linear(C, C, bias=False)
         self.wkv = wkv_function(self.version, config.wkv_impl)
 
-    def mixed_inputs(self, x, shifted):
-        """Returns r, k, v, g (each (B*T, C)) and the decay argument for the op."""
+    def mixed_inputs(self, x, prev):
+        """Returns r, k, v, g (each (B*T, C)) and the decay argument for the op; ``prev`` (B,C) or None is
+        the token before x[:, 0]."""
         raise NotImplementedError
 
     def forward(self, x, prev, wkv_state):
         B, T, C = x.shape
         H, N = self.n_heads, self.head_size
-        r, k, v, g, w = self.mixed_inputs(x, token_shift(x, prev))
+        r, k, v, g, w = self.mixed_inputs(x, prev)
         y, wkv_state = self.wkv(r.view(B, T, H, N), k.view(B, T, H, N), v.view(B, T, H, N), w,
                                 self.time_first, wkv_state)
         y = self.ln_x(y.reshape(B * T, C)) * F.silu(g)
@@ -175,10 +183,9 @@ class TimeMix5(MatrixTimeMix):
         decay = decay_speeds(C, ratio_0_to_1, low=-6.0, span=5.0)
         self.time_decay = nn.Parameter(decay.view(self.n_heads, self.head_size))
 
-    def mixed_inputs(self, x, shifted):
+    def mixed_inputs(self, x, prev):
         B, T, C = x.shape
-        xs = torch.lerp(shifted.view(1, B * T, C), x.view(1, B * T, C), self.mix)
-        r, k, v, g = self.rkvg(xs).unbind(0)
+        r, k, v, g = self.rkvg(token_mix(x, prev, self.mix).view(4, B * T, C)).unbind(0)
         return r, k, v, g, self.time_decay
 
 
@@ -207,15 +214,19 @@ class TimeMix6(MatrixTimeMix):
         self.decay_w1 = nn.Parameter(torch.zeros(C, D))
         self.decay_w2 = nn.Parameter(torch.empty(D, C).uniform_(-0.01, 0.01))
 
-    def mixed_inputs(self, x, shifted):
+    def mixed_inputs(self, x, prev):
         B, T, C = x.shape
-        x, shifted = x.view(B * T, C), shifted.view(B * T, C)
-        # Data-dependent lerp weights: mix + tanh(lerp(x_prev, x, mix_x) W1) W2, one rank-R branch each.
-        lora = torch.tanh(torch.lerp(shifted, x, self.mix_x) @ self.mix_w1)
-        lora = torch.bmm(lora.view(B * T, 5, -1).transpose(0, 1), self.mix_w2)  # (5, B*T, C)
-        xs = torch.lerp(shifted, x, self.mix - lora)  # mix - lora: RWKV-LM adds to maa = 1 - mix
-        xw = xs[0]
-        r, k, v, g = self.rkvg(xs[1:]).unbind(0)
+        R = self.mix_w2.shape[1]
+        # Data-dependent lerp weights: mix - tanh(lerp(x_prev, x, mix_x) W1) W2, one rank-R branch each
+        # (mix - lora: RWKV-LM adds to maa = 1 - mix).
+        lora = torch.tanh(token_mix(x, prev, self.mix_x).view(B * T, C) @ self.mix_w1)  # (B*T, 5R)
+        # The decay's input and r, k, v, g's are mixed by two calls, not by slicing one (5, B*T, C)
+        # result: a slice's backward fills a zero tensor of the whole result and adds into it.
+        lora_w = lora[:, :R] @ self.mix_w2[0]
+        lora_rkvg = torch.bmm(lora[:, R:].view(B * T, 4, R).transpose(0, 1), self.mix_w2[1:])  # (4, B*T, C)
+        xw = token_mix(x, prev, self.mix[:1], lora_w.view(1, B, T, C)).view(B * T, C)
+        xs = token_mix(x, prev, self.mix[1:], lora_rkvg.view(4, B, T, C)).view(4, B * T, C)
+        r, k, v, g = self.rkvg(xs).unbind(0)
         w = self.time_decay + torch.tanh(xw @ self.decay_w1) @ self.decay_w2
         return r, k, v, g, w.view(B, T, self.n_heads, self.head_size)
 

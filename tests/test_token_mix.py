@@ -1,0 +1,69 @@
+"""The fused token-shift mix (drwkv.token_mix) against its definition written with plain torch ops."""
+import pytest
+import torch
+
+from drwkv.token_mix import token_mix
+
+
+def definition(x, prev, mix, lora):
+    s = torch.cat([prev.unsqueeze(1), x[:, :-1]], dim=1)
+    weight = mix.view(-1, 1, 1, x.shape[-1]) - (0 if lora is None else lora)
+    return torch.lerp(s, x, weight)
+
+
+def inputs(B=3, T=5, C=7, n=4, lora=True, dtype=torch.float64, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    make = lambda *shape: torch.randn(*shape, generator=g, dtype=dtype).requires_grad_()  # noqa: E731
+    return make(B, T, C), make(B, C), make(n, C), make(n, B, T, C) if lora else None
+
+
+@pytest.mark.parametrize("lora", [False, True])
+def test_matches_definition_and_gradcheck(lora):
+    x, prev, mix, l = inputs(lora=lora)
+    torch.testing.assert_close(token_mix(x, prev, mix, l), definition(x, prev, mix, l))
+    assert torch.autograd.gradcheck(token_mix, (x, prev, mix, l))
+
+
+@pytest.mark.parametrize("lora", [False, True])
+def test_opcheck(lora):
+    x, prev, mix, l = inputs(lora=lora, dtype=torch.float32)
+    torch.library.opcheck(torch.ops.drwkv.token_mix_forward.default, (x, prev, mix, l))
+
+
+def test_no_prev_is_a_zero_token_and_t1_step():
+    x, prev, mix, l = inputs(T=1)
+    torch.testing.assert_close(token_mix(x, None, mix, l), definition(x, torch.zeros_like(prev), mix, l))
+    torch.testing.assert_close(token_mix(x, prev, mix, l), definition(x, prev, mix, l))
+
+
+def test_float32_gradients_match_and_do_not_depend_on_threads():
+    x, prev, mix, l = inputs(B=16, T=200, C=64, n=5, dtype=torch.float32)
+    threads = torch.get_num_threads()
+    grads = []
+    for n_threads in (1, 2):
+        torch.set_num_threads(n_threads)
+        try:
+            out = token_mix(x, prev, mix, l)
+            grads.append(torch.autograd.grad((out * out.detach().cos()).sum(), (x, prev, mix, l)))
+        finally:
+            torch.set_num_threads(threads)
+    for a, b in zip(*grads):
+        assert torch.equal(a, b)
+    ref = definition(x, prev, mix, l)
+    expected = torch.autograd.grad((ref * ref.detach().cos()).sum(), (x, prev, mix, l))
+    for a, b in zip(grads[0], expected):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_non_kernel_dtype_falls_back_to_torch_ops():
+    x, prev, mix, l = inputs(dtype=torch.bfloat16)
+    out = token_mix(x, prev, mix, l)
+    assert out.dtype == torch.bfloat16 and out.shape == (4, 3, 5, 7)
+
+
+def test_bad_shapes_raise():
+    x, prev, mix, l = inputs()
+    with pytest.raises(RuntimeError, match="lora must be"):
+        token_mix(x, prev, mix, l[:, :2])
+    with pytest.raises(RuntimeError, match="prev must be"):
+        token_mix(x, prev[:2], mix, l)
