@@ -1,26 +1,29 @@
 #!/usr/bin/env bash
-# The reduced-scale lifelong grid behind the README's table (2 runs at a time, one thread each).
-# Scale: 10 valves T0..T9, 100 episodes per valve, embedding 64 / 2 layers / head size 32,
-# 150 updates of batch 64 per task, 10 seeded evaluation episodes per valve after every task, seed 0.
+# The reduced-scale lifelong grid behind the README's table: one run at a time, one thread, resumable
+# (a rerun skips finished runs and resumes an interrupted one after its last finished task).
+# Scale: 10 valves T0..T9 (100 episodes each), embedding 64 / 2 layers / head size 32, 300 updates of
+# batch 64 per task, 10 seeded evaluation episodes per valve after every task with 0.1 rad of reset noise
+# on the fingers. Seeds 0-2 for DRWKV6 replay and fine-tuning, seed 0 for the other runs.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
-common=(--embed-dim 64 --n-layers 2 --head-size 32 --updates-per-task 150 --eval-episodes 10
-        --dataset-episodes 100 --num-threads 1 --progress false --seed 0)
-run() {  # name, then flags
-  local name=$1; shift
-  python -m drwkv.lifelong "${common[@]}" "$@" --out "runs/lifelong-grid/$name" > "runs/lifelong-grid/$name.log" 2>&1
-  mkdir -p "docs/results/lifelong/$name"
-  cp "runs/lifelong-grid/$name/"{results.json,success_matrix.png,j_lrl.png} "docs/results/lifelong/$name/"
+common=(--embed-dim 64 --n-layers 2 --head-size 32 --updates-per-task 300 --eval-episodes 10
+        --dataset-episodes 100 --dclaw-eval-noise 0.1 --num-threads 1 --progress false)
+run() {  # name, seed, then flags
+  local name=$1 seed=$2; shift 2
+  local out="runs/lifelong-grid/$name/seed$seed" docs="docs/results/lifelong/$name/seed$seed"
+  mkdir -p "$out" "$docs"
+  python -m drwkv.lifelong "${common[@]}" --seed "$seed" "$@" --out "$out" > "$out.log" 2>&1
+  cp "$out/"{results.json,success_matrix.png,j_lrl.png} "$docs/"
+  echo "$(date +%T) done $name seed $seed"
 }
-mkdir -p runs/lifelong-grid
-run drwkv6-replay --kind drwkv6 --strategy replay &
-run drwkv6-finetune --kind drwkv6 --strategy finetune &
-wait
-run dt-replay --kind dt --strategy replay &
-run drwkv4-replay --kind drwkv4 --strategy replay &
-wait
-run drwkv5-replay --kind drwkv5 --strategy replay &
-run drwkv6-multitask --kind drwkv6 --strategy multitask &
-wait
-run drwkv6-ewc --kind drwkv6 --strategy ewc &
-wait
+run drwkv6-replay 0 --kind drwkv6 --strategy replay
+run drwkv6-finetune 0 --kind drwkv6 --strategy finetune
+run dt-replay 0 --kind dt --strategy replay
+run drwkv4-replay 0 --kind drwkv4 --strategy replay
+run drwkv5-replay 0 --kind drwkv5 --strategy replay
+run drwkv6-multitask 0 --kind drwkv6 --strategy multitask
+run drwkv6-ewc 0 --kind drwkv6 --strategy ewc
+for seed in 1 2; do
+  run drwkv6-replay "$seed" --kind drwkv6 --strategy replay
+  run drwkv6-finetune "$seed" --kind drwkv6 --strategy finetune
+done
