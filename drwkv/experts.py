@@ -330,6 +330,10 @@ def select_levels(args) -> dict:
         raise SystemExit(f"levels: {workdir} has {len(snaps)} snapshots; at least 3 are needed "
                          "(train with --snapshot-every)")
     key = "sampled_return_mean"  # the datasets hold sampled actions, so levels are judged on them
+    for snap in snaps:  # snapshots saved by an older version recorded only the mode's return
+        if key not in snap:
+            actor = SquashedGaussianActor.load(workdir / "snapshots" / snap["file"])
+            snap[key] = evaluate(args.env, actor, episodes=10, quick=True)["sampled"]["return_mean"]
     expert = max(snaps, key=lambda s: s[key])
     earlier = [s for s in snaps if s["steps"] < expert["steps"]]
     if not earlier:
