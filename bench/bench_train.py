@@ -24,6 +24,7 @@ import torch
 
 from drwkv.models import make_model
 from drwkv.training.segments import Batch
+from drwkv.training.allocator import keep_freed_memory
 from drwkv.training.trainer import masked_action_loss, make_optimizer
 
 KINDS = ("dt", "drwkv4", "drwkv5", "drwkv6")
@@ -44,6 +45,7 @@ class Updater:
     """The trainer's update on a fixed batch (data sampling is not what is being measured)."""
 
     def __init__(self, kind: str, context: int, batch: int):
+        keep_freed_memory()  # as the Trainer does
         torch.manual_seed(0)
         self.model = make_model(kind, STATE_DIM, ACT_DIM, context_len=context, max_ep_len=1000).train()
         self.optimizer = make_optimizer(self.model, 1e-4, 1e-4, (0.9, 0.999))

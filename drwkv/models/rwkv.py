@@ -61,7 +61,7 @@ class ReluSquare(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad):
         (r,) = ctx.saved_tensors
-        return grad * r * 2.0
+        return (grad * r).mul_(2.0)  # in place: no second (B*T, hidden) allocation
 
 
 class StackedLinear(nn.Module):

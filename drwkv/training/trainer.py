@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from drwkv.training.allocator import keep_freed_memory
 from drwkv.training.segments import Batch, SegmentSampler
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -66,6 +67,7 @@ class Trainer:
     def __init__(self, model: torch.nn.Module, sampler: SegmentSampler, *, batch_size: int,
                  learning_rate: float, weight_decay: float, betas: tuple[float, float], warmup_steps: int,
                  grad_clip: float, seed: int):
+        keep_freed_memory()  # updates reuse their activations' memory instead of page-faulting it anew
         self.model = model
         self.sampler = sampler
         self.batch_size = batch_size
