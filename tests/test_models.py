@@ -145,6 +145,24 @@ def test_left_padding_is_rejected():
 # Training
 # ----------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("kind", KINDS)
+def test_backbone_outputs_at_chosen_positions_equal_the_full_forward_there(kind):
+    # The training forward asks the backbone for the state tokens only; RWKV then runs its last channel
+    # mix on those positions alone, which must give the same values and gradients as slicing afterwards.
+    model = small_model(kind)
+    tokens = torch.randn(3, 12, SMALL["embed_dim"], dtype=torch.float64, requires_grad=True)
+    wanted = slice(1, None, 3)
+    full = model.backbone(tokens)[:, wanted]
+    chosen = model.backbone(tokens, outputs=wanted)
+    torch.testing.assert_close(chosen, full)
+    weights = torch.randn_like(full)
+    grads = [torch.autograd.grad((out * weights).sum(), [tokens, *model.parameters()], allow_unused=True)
+             for out in (full, chosen)]
+    for a, b in zip(*grads):
+        if a is not None or b is not None:
+            torch.testing.assert_close(a, b)
+
+
+@pytest.mark.parametrize("kind", KINDS)
 def test_gradients_reach_every_parameter(kind):
     # float32 through the C++ backward kernels, dropout on (train mode). v6's LoRA first factors start
     # at exactly zero (as in RWKV-LM), which blocks the gradient of what lies behind them (the second

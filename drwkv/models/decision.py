@@ -83,7 +83,7 @@ class DecisionModel(nn.Module):
             returns_to_go = torch.where(mask[..., None], returns_to_go, 0.0)
             timesteps = torch.where(mask, timesteps, 0)
         tokens = self.embedding(states, actions, returns_to_go, timesteps)
-        return self.head(self.backbone(tokens)[:, 1::3])
+        return self.head(self.backbone(tokens, outputs=slice(1, None, 3)))  # actions are read at s_t tokens
 
     # ------------------------------------------------------------------------------------------------
     # Recurrent inference

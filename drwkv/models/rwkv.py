@@ -97,11 +97,20 @@ class ChannelMix(nn.Module):
         self.value = nn.Linear(hidden, embed_dim, bias=False)
         self.receptance = nn.Linear(embed_dim, embed_dim, bias=False)
 
-    def forward(self, x, prev):
+    def forward(self, x, prev, outputs: slice | None = None):
+        """Outputs at every position, or only at ``outputs``: the channel mix is token-local, so a
+        position needs nothing but its own input and the one before it."""
         B, T, C = x.shape
-        xk, xr = token_mix(x, prev, self.mix).view(2, B * T, C).unbind(0)
+        if outputs is None:
+            mixed = token_mix(x, prev, self.mix)
+        else:
+            shifted = torch.cat([x.new_zeros(B, 1, C) if prev is None else prev.unsqueeze(1), x[:, :-1]], dim=1)
+            x_out, before = x[:, outputs], shifted[:, outputs]
+            # Each wanted position as a one-token sequence whose "previous token" is its real predecessor.
+            mixed = token_mix(x_out.reshape(-1, 1, C), before.reshape(-1, C), self.mix)
+        xk, xr = mixed.view(2, -1, C).unbind(0)
         out = torch.sigmoid(self.receptance(xr)) * self.value(ReluSquare.apply(self.key(xk)))
-        return out.view(B, T, C), x[:, -1]
+        return out.view(B, -1, C), x[:, -1]
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -247,12 +256,13 @@ class RWKVBlock(nn.Module):
         self.ffn = ChannelMix(C, config.channel_mix_dim, layer, config.n_layers)
         self.drop = nn.Dropout(config.dropout)
 
-    def forward(self, x, state):
+    def forward(self, x, state, outputs: slice | None = None):
+        """``outputs``: return only these positions (the state is the same either way)."""
         att_prev, wkv_state, ffn_prev = state if state is not None else (None, None, None)
         out, att_prev, wkv_state = self.att(self.ln1(x), att_prev, wkv_state)
         x = x + self.drop(out)
-        out, ffn_prev = self.ffn(self.ln2(x), ffn_prev)
-        return x + self.drop(out), (att_prev, wkv_state, ffn_prev)
+        out, ffn_prev = self.ffn(self.ln2(x), ffn_prev, outputs)
+        return (x if outputs is None else x[:, outputs]) + self.drop(out), (att_prev, wkv_state, ffn_prev)
 
 
 class RWKVBackbone(nn.Module):
@@ -261,8 +271,12 @@ class RWKVBackbone(nn.Module):
         self.config = config
         self.blocks = nn.ModuleList(RWKVBlock(config, layer) for layer in range(config.n_layers))
 
-    def forward(self, x):
-        return self.step(x, None)[0]
+    def forward(self, x, outputs: slice | None = None):
+        """Outputs at every token, or only at the positions ``outputs`` (e.g. the state tokens): the last
+        block's channel mix then runs on those positions alone."""
+        for layer, block in enumerate(self.blocks):
+            x, _ = block(x, None, outputs if layer == len(self.blocks) - 1 else None)
+        return x
 
     def initial_state(self, batch: int, dtype, device, window: int | None = None):
         if window is not None:

@@ -127,10 +127,11 @@ class TransformerBackbone(nn.Module):
             TransformerBlock(config.embed_dim, config.n_heads, config.dropout) for _ in range(config.n_layers)
         )
 
-    def forward(self, x):
+    def forward(self, x, outputs: slice | None = None):
+        """Outputs at every token, or only at the positions ``outputs``."""
         for block in self.blocks:
             x = block(x)
-        return x
+        return x if outputs is None else x[:, outputs]
 
     def initial_state(self, batch: int, dtype, device, window: int | None = None):
         c = self.config
