@@ -1,11 +1,16 @@
 #!/usr/bin/env bash
-# The reduced-scale lifelong grid behind the README's table: one run at a time, one thread, resumable
-# (a rerun skips finished runs and resumes an interrupted one after its last finished task).
+# The reduced-scale lifelong grid behind the README's table: one thread per run, resumable (a rerun
+# skips finished runs and resumes an interrupted one after its last finished task).
+#   bash docs/results/lifelong/run_grid.sh            # everything, one run at a time
+#   bash docs/results/lifelong/run_grid.sh main &     # seed 0 of every method ...
+#   bash docs/results/lifelong/run_grid.sh seeds &    # ... beside the extra seeds of DRWKV6 replay / fine-tuning
 # Scale: 10 valves T0..T9 (100 episodes each), embedding 64 / 2 layers / head size 32, 300 updates of
 # batch 64 per task, 10 seeded evaluation episodes per valve after every task with 0.1 rad of reset noise
-# on the fingers. Seeds 0-2 for DRWKV6 replay and fine-tuning, seed 0 for the other runs.
+# on the fingers. Seed 0 for every method; seeds 1 (and 2, if there is time: SEEDS="1 2") for the
+# headline pair, DRWKV6 with replay and with plain fine-tuning.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
+part=${1:-all}
 common=(--embed-dim 64 --n-layers 2 --head-size 32 --updates-per-task 300 --eval-episodes 10
         --dataset-episodes 100 --dclaw-eval-noise 0.1 --num-threads 1 --progress false)
 run() {  # name, seed, then flags
@@ -16,14 +21,18 @@ run() {  # name, seed, then flags
   cp "$out/"{results.json,success_matrix.png,j_lrl.png} "$docs/"
   echo "$(date +%T) done $name seed $seed"
 }
-run drwkv6-replay 0 --kind drwkv6 --strategy replay
-run drwkv6-finetune 0 --kind drwkv6 --strategy finetune
-run dt-replay 0 --kind dt --strategy replay
-run drwkv4-replay 0 --kind drwkv4 --strategy replay
-run drwkv5-replay 0 --kind drwkv5 --strategy replay
-run drwkv6-multitask 0 --kind drwkv6 --strategy multitask
-run drwkv6-ewc 0 --kind drwkv6 --strategy ewc
-for seed in 1 2; do
-  run drwkv6-replay "$seed" --kind drwkv6 --strategy replay
-  run drwkv6-finetune "$seed" --kind drwkv6 --strategy finetune
-done
+if [[ $part == all || $part == main ]]; then
+  run drwkv6-replay 0 --kind drwkv6 --strategy replay
+  run drwkv6-finetune 0 --kind drwkv6 --strategy finetune
+  run dt-replay 0 --kind dt --strategy replay
+  run drwkv4-replay 0 --kind drwkv4 --strategy replay
+  run drwkv5-replay 0 --kind drwkv5 --strategy replay
+  run drwkv6-multitask 0 --kind drwkv6 --strategy multitask
+  run drwkv6-ewc 0 --kind drwkv6 --strategy ewc
+fi
+if [[ $part == all || $part == seeds ]]; then
+  for seed in ${SEEDS:-1}; do
+    run drwkv6-replay "$seed" --kind drwkv6 --strategy replay
+    run drwkv6-finetune "$seed" --kind drwkv6 --strategy finetune
+  done
+fi
