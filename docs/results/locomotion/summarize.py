@@ -22,14 +22,23 @@ for path in sorted(here.glob("*-medium/*/seed*/summary.json")):
     scores.setdefault((summary["dataset"], summary["kind"]), []).append(summary["normalized_score"])
 datasets = [d for d in PAPER if any((d, k) in scores for k in KINDS)]
 
-print("| dataset | " + " | ".join(f"{k} (ours)" for k in KINDS) + " | paper DT / DRWKV4 / DRWKV5 / DRWKV6 | CORL DT |")
-print("|---|" + "---|" * len(KINDS) + "---|---|")
+
+def behaviour_score(name: str) -> float:
+    """The dataset's own mean episode return, normalised: what imitating its behaviour policy scores."""
+    from drwkv.data import locomotion_dataset
+
+    return locomotion_dataset(name.split("-")[0], "medium").summary()["normalized_return_mean"]
+
+
+print("| dataset | its data | " + " | ".join(f"{k} (ours)" for k in KINDS)
+      + " | paper DT / DRWKV4 / DRWKV5 / DRWKV6 | CORL DT |")
+print("|---|---|" + "---|" * len(KINDS) + "---|---|")
 for d in datasets:
     cells = []
     for k in KINDS:
         values = scores.get((d, k), [])
         cells.append(f"{np.mean(values):.1f} ± {np.std(values):.1f} (n={len(values)})" if values else "")
-    print(f"| {d} | " + " | ".join(cells) + f" | {' / '.join(f'{v:.1f}' for v in PAPER[d])} | {CORL_DT[d]:.1f} |")
+    print(f"| {d} | {behaviour_score(d):.1f} | " + " | ".join(cells) + f" | {' / '.join(f'{v:.1f}' for v in PAPER[d])} | {CORL_DT[d]:.1f} |")
 
 fig, ax = plt.subplots(figsize=(8, 4))
 width = 0.2
