@@ -4,8 +4,9 @@
 # last finished task).
 #   bash docs/results/lifelong/run_grid.sh                    # everything, one run at a time
 #   bash docs/results/lifelong/run_grid.sh main               # seed 0 of every method
-#   bash docs/results/lifelong/run_grid.sh seeds              # seed 1 (SEEDS="1 2": and 2) of the headline pair
-#   bash docs/results/lifelong/run_grid.sh drwkv4-replay ...  # named runs (seed 0); several shells can share the work
+#   bash docs/results/lifelong/run_grid.sh seeds              # seeds 1 and 2 (SEEDS=...) of the headline pair
+#   bash docs/results/lifelong/run_grid.sh drwkv4-replay drwkv6-replay@2  # named runs (seed 0 unless @seed);
+#                                                             several shells can share the work
 # Scale: 10 valves T0..T9 (100 episodes each), embedding 64 / 2 layers / head size 32, 300 updates of
 # batch 64 per task, 10 seeded evaluation episodes per valve after every task with 0.1 rad of reset noise
 # on the fingers. The headline pair is DRWKV6 with replay and with plain fine-tuning.
@@ -32,10 +33,14 @@ run() {  # name, seed
   cp "$out/"{results.json,success_matrix.png,j_lrl.png} "$docs/"
   echo "$(date +%T) done $name seed $seed"
 }
-seeds() { for seed in ${SEEDS:-1}; do run drwkv6-replay "$seed"; run drwkv6-finetune "$seed"; done; }
+seeds() { for seed in ${SEEDS:-1 2}; do run drwkv6-replay "$seed"; run drwkv6-finetune "$seed"; done; }
 case "${1:-all}" in
   all) for name in "${MAIN[@]}"; do run "$name" 0; done; seeds ;;
   main) for name in "${MAIN[@]}"; do run "$name" 0; done ;;
   seeds) seeds ;;
-  *) for name in "$@"; do [[ -n ${flags[$name]:-} ]] || { echo "unknown run $name" >&2; exit 2; }; run "$name" 0; done ;;
+  *) for spec in "$@"; do
+       name=${spec%@*} seed=0; [[ $spec == *@* ]] && seed=${spec#*@}
+       [[ -n ${flags[$name]:-} ]] || { echo "unknown run $name" >&2; exit 2; }
+       run "$name" "$seed"
+     done ;;
 esac
