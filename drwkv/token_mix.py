@@ -13,7 +13,7 @@ import torch
 
 from drwkv import _extension  # noqa: F401  (loads the C++ library, which defines torch.ops.drwkv)
 
-__all__ = ["token_mix"]
+__all__ = ["token_mix", "token_shift"]
 
 _KERNEL_DTYPES = (torch.float32, torch.float64)
 
@@ -47,6 +47,13 @@ def _autograd_backward(ctx, grad_out):
 torch.library.register_autograd("drwkv::token_mix_forward", _autograd_backward, setup_context=_setup_context)
 
 
+def token_shift(x: torch.Tensor, prev: torch.Tensor | None) -> torch.Tensor:
+    """The previous token's input at every position, (B,T,C): x shifted one token back, ``prev`` (B,C)
+    first (None = zeros)."""
+    first = x.new_zeros(x.shape[0], 1, x.shape[2]) if prev is None else prev.unsqueeze(1)
+    return torch.cat([first, x[:, :-1]], dim=1)
+
+
 def token_mix(x: torch.Tensor, prev: torch.Tensor | None, mix: torch.Tensor,
               lora: torch.Tensor | None = None) -> torch.Tensor:
     """``s + (x - s) * (mix - lora)`` with s = x shifted one token back (``prev`` first): (n, B, T, C)."""
@@ -58,6 +65,6 @@ def token_mix(x: torch.Tensor, prev: torch.Tensor | None, mix: torch.Tensor,
     if x.dtype in _KERNEL_DTYPES and x.device.type == "cpu":
         return _forward(x, prev, mix, lora)
     # Other dtypes and devices: the same function from plain torch ops (slower, autograd's backward).
-    s = torch.cat([prev.unsqueeze(1), x[:, :-1]], dim=1)
+    s = token_shift(x, prev)
     weight = mix.view(-1, 1, 1, C) if lora is None else mix.view(-1, 1, 1, C) - lora
     return s + (x - s) * weight

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from drwkv import ops, reference
-from drwkv.token_mix import token_mix
+from drwkv.token_mix import token_mix, token_shift
 
 
 def layer_ratios(layer: int, n_layers: int) -> tuple[float, float]:
@@ -104,8 +104,7 @@ class ChannelMix(nn.Module):
         if outputs is None:
             mixed = token_mix(x, prev, self.mix)
         else:
-            shifted = torch.cat([x.new_zeros(B, 1, C) if prev is None else prev.unsqueeze(1), x[:, :-1]], dim=1)
-            x_out, before = x[:, outputs], shifted[:, outputs]
+            x_out, before = x[:, outputs], token_shift(x, prev)[:, outputs]
             # Each wanted position as a one-token sequence whose "previous token" is its real predecessor.
             mixed = token_mix(x_out.reshape(-1, 1, C), before.reshape(-1, C), self.mix)
         xk, xr = mixed.view(2, -1, C).unbind(0)
