@@ -24,7 +24,7 @@ import torch
 
 from drwkv.models import make_model
 from drwkv.models.config import KINDS
-from drwkv.training.config import config_from_args, model_kwargs
+from drwkv.training.config import DCLAW_EVAL_NOISE, check_dclaw_eval_noise, config_from_args, model_kwargs
 from drwkv.training.datasets import open_dataset
 from drwkv.training.evaluation import eval_env_kwargs, evaluate
 from drwkv.training.ewc import EWC
@@ -73,7 +73,7 @@ class LifelongConfig:
     # --- evaluation and run --------------------------------------------------------------------------
     eval_episodes: int = 10
     eval_seed: int = 1_000_000
-    dclaw_eval_noise: float = 0.1  # radians of reset noise on the fingers at evaluation (0: the exact task)
+    dclaw_eval_noise: float = DCLAW_EVAL_NOISE  # radians of finger reset noise at evaluation (0: the exact task)
     seed: int = 0
     out: str | None = None
     num_threads: int = 0
@@ -95,8 +95,7 @@ class LifelongConfig:
             raise ValueError(f"tasks must be a non-empty order without repeats, got {self.tasks}")
         if self.datasets and len(self.datasets) != len(self.tasks):
             raise ValueError(f"give one dataset per task: {len(self.tasks)} tasks, {len(self.datasets)} datasets")
-        if not 0.0 <= self.dclaw_eval_noise <= 0.5:
-            raise ValueError(f"dclaw_eval_noise must be in [0, 0.5] radians, got {self.dclaw_eval_noise}")
+        check_dclaw_eval_noise(self.dclaw_eval_noise)
         if not 0.0 <= self.replay_fraction < 1.0:
             raise ValueError(f"replay_fraction must be in [0, 1), got {self.replay_fraction}")
         for name in ("updates_per_task", "batch_size", "eval_episodes", "replay_capacity", "dataset_episodes"):

@@ -150,3 +150,8 @@ def test_resume_between_tasks_gives_the_same_result(task_files, tmp_path):
 def test_cli_reports_errors(tmp_path, capsys):
     assert lifelong_main(["--tasks", "0", "0", "--out", str(tmp_path)]) == 2
     assert "without repeats" in capsys.readouterr().err
+
+
+def test_bad_evaluation_noise_is_refused_before_training():
+    with pytest.raises(ValueError, match="dclaw_eval_noise"):
+        LifelongConfig(dclaw_eval_noise=0.9)

@@ -18,6 +18,17 @@ from typing import Any
 from drwkv.models.config import KINDS
 
 
+# Evaluation reset noise on the D'Claw fingers (drwkv_envs.dclaw's reset_noise_scale, which allows 0-0.5 rad):
+# the fixed task is deterministic, so without it a success "rate" is 0 or 1. Shared with LifelongConfig.
+DCLAW_EVAL_NOISE = 0.1
+
+
+def check_dclaw_eval_noise(value: float) -> None:
+    """At config time, not at the first evaluation after training."""
+    if not 0.0 <= value <= 0.5:
+        raise ValueError(f"dclaw_eval_noise must be in [0, 0.5] radians, got {value}")
+
+
 @dataclass
 class TrainConfig:
     # --- data ----------------------------------------------------------------------------------------
@@ -51,7 +62,7 @@ class TrainConfig:
     eval_at: tuple[int, ...] = ()  # further updates after which to evaluate
     eval_episodes: int = 20
     eval_seed: int = 1_000_000  # evaluation episode i resets with eval_seed + i (disjoint from data seeds)
-    dclaw_eval_noise: float = 0.1  # radians of reset noise on the D'Claw fingers at evaluation (0: none)
+    dclaw_eval_noise: float = DCLAW_EVAL_NOISE  # radians of finger reset noise at D'Claw evaluation (0: none)
     # --- run -----------------------------------------------------------------------------------------
     seed: int = 0
     out: str | None = None  # run directory; default runs/<dataset>/<kind>/seed<seed>
@@ -69,8 +80,7 @@ class TrainConfig:
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not 0.0 <= self.dclaw_eval_noise <= 0.5:
-            raise ValueError(f"dclaw_eval_noise must be in [0, 0.5] radians, got {self.dclaw_eval_noise}")
+        check_dclaw_eval_noise(self.dclaw_eval_noise)
         if self.eval_every < 0 or self.warmup_steps < 0:
             raise ValueError("eval_every and warmup_steps must be >= 0")
         if self.learning_rate <= 0 or self.reward_scale <= 0:
