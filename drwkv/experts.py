@@ -184,8 +184,13 @@ def _callbacks(args, workdir: Path, progress: dict):
     return Trainer()
 
 
-def train(args) -> dict:
+def _algorithm() -> str:
     import stable_baselines3
+
+    return f"SAC (stable-baselines3 {stable_baselines3.__version__})"
+
+
+def train(args) -> dict:
     import torch
     from stable_baselines3 import SAC
     from stable_baselines3.common.monitor import Monitor
@@ -255,7 +260,7 @@ def train(args) -> dict:
         "name": args.name,
         "env": args.env,
         "env_id": gym_id(args.env),
-        "algorithm": f"SAC (stable-baselines3 {stable_baselines3.__version__})",
+        "algorithm": _algorithm(),
         "hyperparameters": {
             "seed": args.seed, "learning_rate": args.learning_rate, "buffer_size": args.buffer_size,
             "learning_starts": args.learning_starts, "batch_size": args.batch_size, "gamma": args.gamma,
@@ -295,14 +300,12 @@ MEDIUM_FRACTION = 1 / 3  # D4RL: medium policies reach about a third of the expe
 
 def _snapshot_report(args, progress: dict, snap: dict, name: str, role: str, actor: SquashedGaussianActor,
                      evaluation: dict, out_dir: Path, command: str) -> dict:
-    import stable_baselines3
-
     total_steps = max(int(progress["steps"]), 1)
     return {
         "name": name,
         "env": args.env,
         "env_id": gym_id(args.env),
-        "algorithm": f"SAC (stable-baselines3 {stable_baselines3.__version__})",
+        "algorithm": _algorithm(),
         "role": role,
         "train_steps": int(snap["steps"]),
         # The run's time is not logged per snapshot; this is its share of the run's measured time.

@@ -10,8 +10,9 @@ A lean environment over the ``mujoco`` bindings (no mujoco-py, no gymnasium Mujo
 - 40 substeps of 2.5 ms per step (10 Hz); episodes are truncated after 40 steps, never terminated.
 - fixed task: start at 0, target pi; random task: start in +-pi/3, target pi +- pi/3.
 - ``reset_noise_scale`` (default 0, as in ROBEL): uniform noise of that many radians on the nine finger
-  joints at every reset (the claw then holds that pose until it acts). The fixed task is otherwise fully deterministic, so a
-  deterministic policy would repeat one episode; a little noise makes a success *rate* measurable.
+  joints at every reset (the claw then holds that pose until it acts). The fixed task is otherwise fully
+  deterministic, so a deterministic policy would repeat one episode; a little noise makes a success
+  *rate* measurable.
 """
 from __future__ import annotations
 
