@@ -1,0 +1,40 @@
+"""How the committed D'Claw SAC experts hold up under evaluation reset noise on the fingers.
+
+    python bench/expert_noise.py                     # valves 0 3 7, noise 0.05 0.1 0.2 rad, 20 episodes
+    python bench/expert_noise.py --valves 0 1 2 --noise 0.1 --episodes 50
+
+The experts' mode (deterministic) actions, seeded episodes; prints success rate and mean return per
+valve and noise level. Behind the README's note on ``--dclaw-eval-noise``.
+"""
+from __future__ import annotations
+
+import argparse
+
+import gymnasium as gym
+
+import drwkv  # noqa: F401  (registers the D'Claw ids)
+from drwkv.datasets.registry import POLICY_DIR, policy_path
+from drwkv.datasets.rollouts import rollout
+from drwkv.datasets.sac_actor import SquashedGaussianActor
+from drwkv_envs import env_id
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--valves", type=int, nargs="+", default=[0, 3, 7])
+    parser.add_argument("--noise", type=float, nargs="+", default=[0.05, 0.1, 0.2])
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=100)
+    args = parser.parse_args()
+    print("| valve | reset noise (rad) | success | mean return |\n|---|---|---|---|")
+    for valve in args.valves:
+        actor = SquashedGaussianActor.load(policy_path(f"dclaw-T{valve}", POLICY_DIR))
+        for noise in args.noise:
+            result = rollout(lambda: gym.make(env_id(valve), reset_noise_scale=noise), actor, seed=args.seed,
+                             episodes=args.episodes, sample=False, batch=10)
+            print(f"| T{valve} | {noise:g} | {result.successes.mean():.0%} | {result.episode_returns.mean():.1f} |",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
