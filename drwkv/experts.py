@@ -146,6 +146,8 @@ def _callbacks(args, workdir: Path, progress: dict):
             os.replace(workdir / "model.tmp.zip", workdir / "model.zip")
             os.replace(workdir / "replay_buffer.tmp.pkl", workdir / "replay_buffer.pkl")
             (workdir / "progress.json").write_text(json.dumps(progress, indent=1))
+            if args.commit_checkpoints:
+                export_weights_only(workdir, committed_run_dir(args.name, args.seed, Path(args.out_dir)), progress)
 
         def snapshot(self) -> None:
             """Actors along the run, for medium-replay style datasets."""
@@ -184,27 +186,126 @@ def _callbacks(args, workdir: Path, progress: dict):
     return Trainer()
 
 
-def _algorithm() -> str:
+ALGORITHMS = ("sac", "tqc")
+
+
+def _algorithm_class(algo: str):
+    """SB3's SAC, or TQC from sb3-contrib (same maintainers, same actor; distributional critics)."""
+    if algo == "sac":
+        from stable_baselines3 import SAC
+
+        return SAC
+    if algo == "tqc":
+        from sb3_contrib import TQC
+
+        return TQC
+    raise ValueError(f"--algo must be one of {', '.join(ALGORITHMS)}, got {algo!r}")
+
+
+def _algorithm(algo: str = "sac") -> str:
     import stable_baselines3
 
+    if algo == "tqc":
+        import sb3_contrib
+
+        return f"TQC (sb3-contrib {sb3_contrib.__version__})"
     return f"SAC (stable-baselines3 {stable_baselines3.__version__})"
 
 
+def committed_run_dir(name: str, seed: int, out_dir: Path | None = None) -> Path:
+    """Where a run's weights-only checkpoint is committed (model + optimiser, no replay buffer)."""
+    return (out_dir or POLICY_DIR) / "runs" / f"{name}-seed{seed}"
+
+
+# Snapshots kept with a committed checkpoint: those at most this fraction of the best return so far, the
+# candidates for medium and medium-replay (the later, better ones are re-made by training on).
+COMMITTED_SNAPSHOT_FRACTION = 0.6
+
+
+def export_weights_only(workdir: Path, target: Path, progress: dict) -> None:
+    """Copies a run's model + optimiser (no replay buffer), progress and early snapshots to ``target``,
+    small enough to commit, so that a fresh machine can resume the run with a fresh buffer."""
+    import shutil
+
+    target.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(workdir / "model.zip", target / "model.tmp.zip")
+    os.replace(target / "model.tmp.zip", target / "model.zip")
+    snaps = progress.get("snapshots", [])
+    best = max((s.get("sampled_return_mean", s["return_mean"]) for s in snaps), default=0.0)
+    keep = {s["file"] for s in snaps if s.get("sampled_return_mean", s["return_mean"])
+            <= COMMITTED_SNAPSHOT_FRACTION * best}
+    (target / "snapshots").mkdir(exist_ok=True)
+    for old in (target / "snapshots").glob("*.npz"):
+        if old.name not in keep:
+            old.unlink()
+    for name in keep:
+        if not (target / "snapshots" / name).is_file():
+            shutil.copy2(workdir / "snapshots" / name, target / "snapshots" / name)
+    (target / "progress.json").write_text(json.dumps(progress, indent=1))
+
+
+def _load_checkpoint(cls, path: Path, env, algo: str, **kwargs):
+    """Loads an SB3 checkpoint, refusing one that is corrupt or from another algorithm (files untouched)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, OSError) as error:
+        raise SystemExit(f"experts: checkpoint {path} is corrupt or not an SB3 model ({error}); "
+                         "move it away or pass another --name") from None
+    module = str(data.get("policy_class", {}).get("__module__", ""))
+    found = {"stable_baselines3.sac.policies": "sac", "sb3_contrib.tqc.policies": "tqc"}.get(module)
+    if found != algo:
+        raise SystemExit(f"experts: checkpoint {path} holds a {found.upper() if found else module or 'unknown'} "
+                         f"model, not {algo.upper()}"
+                         + (f" (pass --algo {found}, or another --name)" if found else ""))
+    try:
+        return cls.load(path, env=env, device="cpu", **kwargs)
+    except Exception as error:  # noqa: BLE001 - SB3 raises many types for a damaged archive
+        raise SystemExit(f"experts: cannot load checkpoint {path}: {type(error).__name__}: {error}") from None
+
+
 def train(args) -> dict:
+    import shutil
+
     import torch
-    from stable_baselines3 import SAC
     from stable_baselines3.common.monitor import Monitor
 
     torch.set_num_threads(args.threads)
+    algo_class = _algorithm_class(args.algo)
     workdir = Path(args.workdir or cache_dir(args.cache_dir) / "experts" / f"{args.name}-seed{args.seed}")
     workdir.mkdir(parents=True, exist_ok=True)
     env = Monitor(make_env(args.env))
     progress_path = workdir / "progress.json"
     command = "python -m drwkv.experts " + shlex.join(sys.argv[1:] if args.argv is None else args.argv)
-    if (workdir / "model.zip").is_file() and (workdir / "replay_buffer.pkl").is_file():
+    committed = committed_run_dir(args.name, args.seed, Path(args.out_dir))
+    if not (workdir / "model.zip").is_file() and (committed / "model.zip").is_file():
+        # A fresh machine: continue from the committed weights-only checkpoint, with a fresh buffer.
+        for item in committed.iterdir():
+            target = workdir / item.name
+            if item.is_dir():
+                shutil.copytree(item, target, dirs_exist_ok=True)
+            else:
+                shutil.copy2(item, target)
+        print(f"{args.name}: no local checkpoint; starting from the committed one in {committed}", flush=True)
+    if (workdir / "model.zip").is_file():
         progress = json.loads(progress_path.read_text())
-        model = SAC.load(workdir / "model.zip", env=env, device="cpu")
-        model.load_replay_buffer(workdir / "replay_buffer.pkl")
+        progress.setdefault("algo", "sac")
+        if progress["algo"] != args.algo:
+            raise SystemExit(f"experts: run {args.name} in {workdir} is {progress['algo'].upper()}, not "
+                             f"{args.algo.upper()} (pass --algo {progress['algo']}, or another --name)")
+        model = _load_checkpoint(algo_class, workdir / "model.zip", env, args.algo)
+        if (workdir / "replay_buffer.pkl").is_file():
+            model.load_replay_buffer(workdir / "replay_buffer.pkl")
+        else:
+            # Weights and optimiser only: refill the buffer with the current policy before updating again.
+            model.learning_starts = model.num_timesteps + args.learning_starts
+            progress.setdefault("buffer_resets", []).append(
+                {"steps": int(model.num_timesteps), "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+                 "reason": "no replay buffer (weights-only checkpoint): fresh buffer, "
+                           f"{args.learning_starts} collection steps before updates resume"})
+            print(f"{args.name}: no replay buffer in {workdir}; continuing with a fresh one", flush=True)
         print(f"resuming {args.name} from {workdir} at step {model.num_timesteps}", flush=True)
         progress.setdefault("commands", []).append(command)
     elif args.init_from:
@@ -212,19 +313,19 @@ def train(args) -> dict:
         source = cache_dir(args.cache_dir) / "experts" / f"{args.init_from}-seed{args.seed}" / "model.zip"
         if not source.is_file():
             raise SystemExit(f"--init-from {args.init_from}: no checkpoint at {source}")
-        model = SAC.load(source, env=env, device="cpu", buffer_size=args.buffer_size,
+        model = _load_checkpoint(algo_class, source, env, args.algo, buffer_size=args.buffer_size,
                          learning_starts=args.learning_starts, batch_size=args.batch_size,
                          train_freq=args.train_freq, gradient_steps=args.gradient_steps)
         model.num_timesteps = 0
         model._episode_num = 0
-        progress = {"steps": 0, "train_seconds": 0.0, "commands": [command],
+        progress = {"steps": 0, "train_seconds": 0.0, "commands": [command], "algo": args.algo,
                     "initialized_from": {"run": args.init_from, "checkpoint": str(source),
                                          "source_steps": int(json.loads((source.parent / "progress.json")
                                                                         .read_text())["steps"])}}
         print(f"{args.name}: starting from {args.init_from}'s networks ({source})", flush=True)
     else:
-        progress = {"steps": 0, "train_seconds": 0.0, "commands": [command]}
-        model = SAC(
+        progress = {"steps": 0, "train_seconds": 0.0, "commands": [command], "algo": args.algo}
+        model = algo_class(
             "MlpPolicy", env, seed=args.seed, device="cpu", verbose=0,
             learning_rate=args.learning_rate, buffer_size=args.buffer_size,
             learning_starts=args.learning_starts, batch_size=args.batch_size, gamma=args.gamma,
@@ -260,7 +361,7 @@ def train(args) -> dict:
         "name": args.name,
         "env": args.env,
         "env_id": gym_id(args.env),
-        "algorithm": _algorithm(),
+        "algorithm": _algorithm(args.algo),
         "hyperparameters": {
             "seed": args.seed, "learning_rate": args.learning_rate, "buffer_size": args.buffer_size,
             "learning_starts": args.learning_starts, "batch_size": args.batch_size, "gamma": args.gamma,
@@ -305,7 +406,7 @@ def _snapshot_report(args, progress: dict, snap: dict, name: str, role: str, act
         "name": name,
         "env": args.env,
         "env_id": gym_id(args.env),
-        "algorithm": _algorithm(),
+        "algorithm": _algorithm(progress.get("algo", "sac")),
         "role": role,
         "train_steps": int(snap["steps"]),
         # The run's time is not logged per snapshot; this is its share of the run's measured time.
@@ -397,8 +498,13 @@ def _parser() -> argparse.ArgumentParser:
                         "(default 0.9)")
     t.add_argument("--snapshot-every", type=int, default=0, help="save actors along the run (medium-replay)")
     t.add_argument("--export-snapshots", action="store_true", help="commit-ready copies of the snapshots")
+    t.add_argument("--commit-checkpoints", action="store_true",
+                   help="at every checkpoint, also write a weights-only copy (no replay buffer) to "
+                        "<out-dir>/runs/<name>-seed<seed>, to commit; a fresh machine resumes from it")
     t.add_argument("--init-from", help="start from another run's SAC networks (e.g. dclaw-T0: the valves "
                    "differ only in shape); fresh replay buffer and step count")
+    t.add_argument("--algo", choices=ALGORITHMS, default="sac",
+                   help="sac (stable-baselines3) or tqc (sb3-contrib); a resumed run keeps its own")
     t.add_argument("--learning-rate", type=float, default=3e-4)
     t.add_argument("--buffer-size", type=int, help="replay capacity (default: --steps, i.e. keep everything; "
                    "SB3 preallocates it and the checkpoint pickles all of it)")
