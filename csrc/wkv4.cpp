@@ -4,7 +4,7 @@
 // one work item is a batch row and a block of kLanes consecutive channels, walked through time together,
 // so that every step is a few SIMD instructions over the block (the lane loops below are plain loops the
 // compiler vectorises; the exponentials are Eigen's vectorised exp). The state is kept in the max-shifted
-// form of notes/wkv-math.md, so exp() only ever sees non-positive arguments: k of +-60 (or more) cannot
+// form of docs/kernels.md (WKV4), so exp() only ever sees non-positive arguments: k of +-60 (or more) cannot
 // overflow, forward or backward.
 //
 // Per lane, with d = x - z, the two shift factors exp(x - max(x,z)) and exp(z - max(x,z)) are

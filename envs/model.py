@@ -1,6 +1,6 @@
 """MJCF of the D'Claw valve-turning scene: a three-finger, nine-joint claw above a hinged valve.
 
-Kinematic numbers come from ROBEL's D'Claw (shared/notes/dclaw.md): finger bases on a 60 mm circle,
+Kinematic numbers come from ROBEL's D'Claw (docs/environments.md, "Robot"): finger bases on a 60 mm circle,
 120 degrees apart, under a mount 0.335 m up; per finger an abduction joint 14 mm below the base, then two
 flexion joints 67.5 mm and 68 mm further down, and a fingertip capsule (r 11 mm, half-length 20 mm) ending
 76 mm past the last joint. Joints have damping 0.1 and armature 0.001; position actuators (kp 10, as in the

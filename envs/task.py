@@ -1,4 +1,4 @@
-"""The turn-valve task: angle error, reward terms and success (ROBEL's DClawTurn, shared/notes/dclaw.md).
+"""The turn-valve task: angle error, reward terms and success (ROBEL's DClawTurn, docs/environments.md).
 
 reward = -5 |err| - ||q - q_reset|| - ||qvel entries with |v| >= 0.5|| + 10 [|err| < 0.25] + 50 [|err| < 0.1]
 """

@@ -169,7 +169,7 @@ def _valve_extent(env) -> np.ndarray:
     return points.max(axis=0) - points.min(axis=0)
 
 
-# Bounding boxes (mm) from shared/notes/dclaw.md; T3/T4 follow from their capsule sizes.
+# Bounding boxes (mm) from docs/environments.md ("Valves"); T3/T4 follow from their capsule sizes.
 EXPECTED_MM = {
     0: (91, 91, 27), 1: (91, 181, 54), 2: (39, 181, 54),
     3: (2000 * (0.073 * math.cos(math.pi / 6) + 0.021), 1000 * (0.094 + 0.073 / 2 + 0.021), 42),

@@ -1,5 +1,5 @@
 // C++ tests of drwkv's kernels, run by ctest: the ops are registered with the dispatcher, the forwards match
-// plain scalar loops written from the math in notes/wkv-math.md, the backwards match central finite
+// plain scalar loops written from the math in docs/kernels.md, the backwards match central finite
 // differences, results do not depend on the thread count, and bad shapes raise c10::Error instead of crashing.
 // No test framework: each check prints what failed and main() returns the number of failures.
 #include <ATen/ATen.h>

@@ -114,7 +114,7 @@ def model_kwargs(config) -> dict[str, Any]:
 # Presets: named bundles of overrides. "quick" is the embedded default of `python -m drwkv.train`.
 PRESETS: dict[str, dict[str, Any]] = {
     "quick": {},
-    # CORL's Decision Transformer (../shared/notes/offline-rl.md).
+    # CORL's Decision Transformer (its settings are listed in docs/training.md, "Presets").
     "corl": dict(embed_dim=128, n_layers=3, n_heads=1, head_size=64, dropout=0.1, context_len=20, max_ep_len=1000,
                  batch_size=4096, learning_rate=8e-4, weight_decay=1e-4, betas=(0.9, 0.999),
                  warmup_steps=10_000, grad_clip=0.25, updates=100_000, eval_every=5_000,

@@ -11,7 +11,7 @@ import numpy as np  # noqa: E402
 
 here = Path(__file__).resolve().parent
 KINDS = ("dt", "drwkv4", "drwkv5", "drwkv6")
-# D4RL-normalised scores reported on the original D4RL v2 files (../shared/notes/offline-rl.md).
+# D4RL-normalised scores reported on the original D4RL v2 files (docs/results.md lists them).
 PAPER = {"hopper-medium": (62.17, 82.05, 69.86, 68.23), "halfcheetah-medium": (42.53, 42.32, 42.52, 42.59),
          "walker2d-medium": (70.26, 66.94, 68.96, 71.79)}
 CORL_DT = {"hopper-medium": 65.1, "halfcheetah-medium": 42.2, "walker2d-medium": 67.6}
