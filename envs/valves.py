@@ -2,7 +2,7 @@
 
 Each valve is described in its own body frame: the hinge axis is +z through the origin and the valve's
 top face lies at z = 0, so every valve meets the fingertips at the same height whatever its thickness.
-Sizes follow the benchmark's bounding boxes (see docs/environments.md, "Valves"). MuJoCo collides a mesh as its
+Sizes follow the benchmark's bounding boxes (docs/environments.md, "Valves"). MuJoCo collides a mesh as its
 convex hull, so every concave outline (lever knob, hexagram, star, prongs, cross) is a union of convex
 pieces placed in the one valve body; geoms of the same body never collide with each other.
 """
