@@ -308,6 +308,7 @@ def train(args) -> dict:
             print(f"{args.name}: no replay buffer in {workdir}; continuing with a fresh one", flush=True)
         print(f"resuming {args.name} from {workdir} at step {model.num_timesteps}", flush=True)
         progress.setdefault("commands", []).append(command)
+        progress["target_steps"] = args.steps
     elif args.init_from:
         # Warm start: another run's networks and entropy coefficient, a fresh replay buffer and step count.
         source = cache_dir(args.cache_dir) / "experts" / f"{args.init_from}-seed{args.seed}" / "model.zip"
@@ -319,12 +320,13 @@ def train(args) -> dict:
         model.num_timesteps = 0
         model._episode_num = 0
         progress = {"steps": 0, "train_seconds": 0.0, "commands": [command], "algo": args.algo,
-                    "initialized_from": {"run": args.init_from, "checkpoint": str(source),
+                    "target_steps": args.steps, "initialized_from": {"run": args.init_from, "checkpoint": str(source),
                                          "source_steps": int(json.loads((source.parent / "progress.json")
                                                                         .read_text())["steps"])}}
         print(f"{args.name}: starting from {args.init_from}'s networks ({source})", flush=True)
     else:
-        progress = {"steps": 0, "train_seconds": 0.0, "commands": [command], "algo": args.algo}
+        progress = {"steps": 0, "train_seconds": 0.0, "commands": [command], "algo": args.algo,
+                    "target_steps": args.steps}
         model = algo_class(
             "MlpPolicy", env, seed=args.seed, device="cpu", verbose=0,
             learning_rate=args.learning_rate, buffer_size=args.buffer_size,
@@ -397,6 +399,18 @@ def train(args) -> dict:
 
 
 MEDIUM_FRACTION = 1 / 3  # D4RL: medium policies reach about a third of the expert's return
+MEDIUM_ACCEPTED = (0.25, 0.45)  # a medium outside this share of the expert's return is refused
+LEVEL_CANDIDATES = 3  # snapshots evaluated in full per level, chosen by their quick returns
+
+
+def run_dir(name: str, seed: int, cache: str | None = None, workdir: str | None = None) -> Path:
+    """A run's folder: ``--workdir``, else the cache's, else the committed weights-only copy."""
+    if workdir:
+        return Path(workdir)
+    cached = cache_dir(cache) / "experts" / f"{name}-seed{seed}"
+    committed = committed_run_dir(name, seed)
+    return cached if (cached / "progress.json").is_file() or not (committed / "progress.json").is_file() \
+        else committed
 
 
 def _snapshot_report(args, progress: dict, snap: dict, name: str, role: str, actor: SquashedGaussianActor,
@@ -422,14 +436,20 @@ def _snapshot_report(args, progress: dict, snap: dict, name: str, role: str, act
 
 
 def select_levels(args) -> dict:
-    """Expert and medium policies (and the medium-replay snapshots) out of one run's snapshots."""
-    workdir = Path(args.workdir or cache_dir(args.cache_dir) / "experts" / f"{args.run}-seed{args.seed}")
+    """Expert and medium policies (and the medium-replay snapshots) out of one run's snapshots.
+
+    Quick returns (recorded with each snapshot) pick a few candidates per level; the full seeded
+    evaluation decides: the expert is the candidate with the best 50-episode sampled return, the medium
+    the earlier snapshot nearest a third of it, accepted only within ``MEDIUM_ACCEPTED`` of it.
+    """
+    workdir = run_dir(args.run, args.seed, args.cache_dir, args.workdir)
     progress_path = workdir / "progress.json"
     if not progress_path.is_file():
         raise SystemExit(f"levels: no run at {workdir} (train it with `python -m drwkv.experts train "
                          f"{args.env} --name {args.run} --snapshot-every 10000`)")
     progress = json.loads(progress_path.read_text())
-    snaps = sorted(progress.get("snapshots", []), key=lambda s: s["steps"])
+    snaps = sorted((s for s in progress.get("snapshots", []) if (workdir / "snapshots" / s["file"]).is_file()),
+                   key=lambda s: s["steps"])
     if len(snaps) < 3:
         raise SystemExit(f"levels: {workdir} has {len(snaps)} snapshots; at least 3 are needed "
                          "(train with --snapshot-every)")
@@ -438,32 +458,57 @@ def select_levels(args) -> dict:
         if key not in snap:
             actor = SquashedGaussianActor.load(workdir / "snapshots" / snap["file"])
             snap[key] = evaluate(args.env, actor, episodes=10, quick=True)["sampled"]["return_mean"]
-    expert = max(snaps, key=lambda s: s[key])
+    evaluations: dict[str, dict] = {}
+
+    def full(snap: dict) -> float:
+        """The snapshot's ``--eval-episodes`` sampled return (evaluated once, remembered)."""
+        if snap["file"] not in evaluations:
+            actor = SquashedGaussianActor.load(workdir / "snapshots" / snap["file"])
+            print(f"  evaluating the snapshot at {snap['steps']:,} steps (quick sampled return {snap[key]:.1f}) "
+                  f"over {args.eval_episodes} seeded episodes ...", flush=True)
+            evaluations[snap["file"]] = evaluate(args.env, actor, episodes=args.eval_episodes)
+        return evaluations[snap["file"]]["sampled"]["return_mean"]
+
+    candidates = sorted(snaps, key=lambda s: s[key], reverse=True)[:args.candidates]
+    expert = max(candidates, key=full)
+    expert_return = full(expert)
     earlier = [s for s in snaps if s["steps"] < expert["steps"]]
     if not earlier:
         raise SystemExit(f"levels: the best snapshot of {args.run} is its first; train longer")
-    target = MEDIUM_FRACTION * expert[key]
-    medium = min(earlier, key=lambda s: abs(s[key] - target))
+    target = MEDIUM_FRACTION * expert_return
+    low, high = MEDIUM_ACCEPTED
+    medium = None
+    for snap in sorted(earlier, key=lambda s: abs(s[key] - target))[:args.candidates]:
+        if expert_return > 0 and low <= full(snap) / expert_return <= high:
+            medium = snap if medium is None or abs(full(snap) - target) < abs(full(medium) - target) else medium
+    if medium is None:
+        tried = ", ".join(f"{s['steps']:,} steps: {full(s):.1f}" for s in earlier if s["file"] in evaluations)
+        raise SystemExit(f"levels: no snapshot of {args.run} reaches {low:.2f}-{high:.2f} of the expert's "
+                         f"{expert_return:.1f} (a third is {target:.1f}; evaluated {tried}); snapshot more "
+                         "often (--snapshot-every) or train longer")
     command = "python -m drwkv.experts " + shlex.join(sys.argv[1:] if args.argv is None else args.argv)
     out_dir = Path(args.out_dir)
+    # The levels replace the env's old ones entirely: no stale medium-replay snapshot may stay behind.
+    for old in out_dir.glob(f"{args.env}-medium-snapshot-*.npz"):
+        old.unlink()
     reports = {}
     for role, snap in (("expert", expert), ("medium", medium)):
         name = f"{args.env}-{role}"
         actor = SquashedGaussianActor.load(workdir / "snapshots" / snap["file"])
-        print(f"{name}: snapshot at {snap['steps']:,} steps (quick sampled return {snap[key]:.1f}); "
-              f"evaluating over {args.eval_episodes} seeded episodes ...", flush=True)
-        evaluation = evaluate(args.env, actor, episodes=args.eval_episodes)
         actor.save(policy_path(name, out_dir))
-        reports[role] = _snapshot_report(args, progress, snap, name, role, actor, evaluation, out_dir, command)
+        reports[role] = _snapshot_report(args, progress, snap, name, role, actor, evaluations[snap["file"]],
+                                         out_dir, command)
+    reports["expert"]["candidates"] = [{"steps": s["steps"], "quick_sampled_return": s[key],
+                                        "sampled_return": full(s)} for s in candidates]
+    reports["medium"]["candidates"] = [{"steps": s["steps"], "quick_sampled_return": s[key],
+                                        "sampled_return": full(s)} for s in earlier if s["file"] in evaluations]
     reports["medium"]["snapshots"] = []
     for snap in snaps:
         if snap["steps"] <= medium["steps"]:
             snap_name = f"{args.env}-medium-snapshot-{snap['steps']:08d}"
             SquashedGaussianActor.load(workdir / "snapshots" / snap["file"]).save(policy_path(snap_name, out_dir))
             reports["medium"]["snapshots"].append({**snap, "policy": snap_name})
-    expert_return = reports["expert"]["evaluation"]["sampled"]["return_mean"]
-    reports["medium"]["fraction_of_expert_return"] = (
-        reports["medium"]["evaluation"]["sampled"]["return_mean"] / expert_return if expert_return else None)
+    reports["medium"]["fraction_of_expert_return"] = full(medium) / expert_return
     for role, report in reports.items():
         (out_dir / f"{report['name']}.json").write_text(json.dumps(report, indent=1) + "\n")
         sampled = report["evaluation"]["sampled"]
@@ -472,6 +517,73 @@ def select_levels(args) -> dict:
     print(f"medium reaches {reports['medium']['fraction_of_expert_return']:.2f} of the expert's return; "
           f"{len(reports['medium']['snapshots'])} snapshots exported for medium-replay", flush=True)
     return reports
+
+
+def _target_steps(progress: dict) -> int | None:
+    """The run's step target: recorded since this version, else the last command's ``--steps``."""
+    if progress.get("target_steps"):
+        return int(progress["target_steps"])
+    for command in reversed(progress.get("commands", [])):
+        words = shlex.split(command)
+        if "--steps" in words and words.index("--steps") + 1 < len(words):
+            return int(words[words.index("--steps") + 1])
+    return None
+
+
+def run_status(name: str, path: Path, progress: dict) -> dict:
+    """One run's steps, latest evaluated return (D4RL-normalised where the env has references) and ETA."""
+    from drwkv.datasets.reference_scores import reference_scores
+
+    steps, seconds = int(progress.get("steps", 0)), float(progress.get("train_seconds", 0.0))
+    target = _target_steps(progress)
+    evaluated = sorted(progress.get("snapshots", []) + progress.get("evaluations", []), key=lambda e: e["steps"])
+    latest = evaluated[-1] if evaluated else None
+    latest_return = None if latest is None else latest.get("sampled_return_mean", latest.get("return_mean"))
+    best = max((e.get("sampled_return_mean", e.get("return_mean")) for e in evaluated), default=None)
+    env = name.rsplit("-seed", 1)[0].split("-")[0]
+    low, high = reference_scores(env)
+
+    def normalised(value):
+        return None if value is None or low is None else 100 * (value - low) / (high - low)
+
+    rate = steps / seconds if seconds > 0 else None
+    remaining = None if target is None or progress.get("stopped") else max(target - steps, 0)
+    return {"run": name, "algo": progress.get("algo", "sac"), "steps": steps, "target_steps": target,
+            "latest_eval_steps": None if latest is None else latest["steps"], "latest_sampled_return": latest_return,
+            "latest_normalised": normalised(latest_return), "best_sampled_return": best,
+            "best_normalised": normalised(best), "steps_per_second": rate,
+            "eta_hours": None if remaining is None or not rate else remaining / rate / 3600,
+            "buffer_resets": len(progress.get("buffer_resets", [])), "folder": str(path)}
+
+
+def status(cache: str | None = None) -> list[dict]:
+    """Every run in the cache, and every committed weights-only run not in the cache."""
+    found: dict[str, Path] = {}
+    for root in (committed_run_dir("x", 0).parent, cache_dir(cache) / "experts"):
+        for progress_path in sorted(root.glob("*/progress.json")):
+            found[progress_path.parent.name] = progress_path.parent  # the cache's copy wins
+    return [run_status(name, path, json.loads((path / "progress.json").read_text()))
+            for name, path in sorted(found.items())]
+
+
+def _print_status(rows: list[dict]) -> None:
+    if not rows:
+        print("no behaviour-policy runs (start one with `python -m drwkv.experts train ENV ...`)")
+        return
+
+    def fmt(value, spec=",.0f"):
+        return "" if value is None else format(value, spec)
+
+    print("| run | algo | steps | target | latest eval (at step) | normalised | best | best normalised | "
+          "steps/s | ETA | fresh buffers |\n|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        eta = "" if r["eta_hours"] is None else ("done" if r["eta_hours"] == 0 else f"{r['eta_hours']:.1f} h")
+        print(f"| {r['run']} | {r['algo']} | {r['steps']:,} | {fmt(r['target_steps'])} | "
+              f"{fmt(r['latest_sampled_return'], '.1f')} ({fmt(r['latest_eval_steps'])}) | "
+              f"{fmt(r['latest_normalised'], '.1f')} | {fmt(r['best_sampled_return'], '.1f')} | "
+              f"{fmt(r['best_normalised'], '.1f')} | {fmt(r['steps_per_second'], '.1f')} | {eta} | "
+              f"{r['buffer_resets']} |")
+    print("(returns: sampled actions, quick evaluations; normalised with D4RL's reference returns)")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -524,6 +636,12 @@ def _parser() -> argparse.ArgumentParser:
     lv.add_argument("--cache-dir", help="cache root (default $DRWKV_CACHE or ~/.cache/drwkv)")
     lv.add_argument("--out-dir", default=str(POLICY_DIR), help="where the actors and their JSON go")
     lv.add_argument("--eval-episodes", type=int, default=50)
+    lv.add_argument("--candidates", type=int, default=LEVEL_CANDIDATES,
+                    help="snapshots evaluated in full per level (picked by their quick returns)")
+
+    st = sub.add_parser("status", help="every run's steps, latest evaluated return and ETA")
+    st.add_argument("--cache-dir", help="cache root (default $DRWKV_CACHE or ~/.cache/drwkv)")
+    st.add_argument("--json", action="store_true", help="print the rows as JSON")
 
     e = sub.add_parser("evaluate", help="evaluate a committed actor over seeded episodes")
     e.add_argument("env")
@@ -549,6 +667,9 @@ def main(argv: list[str] | None = None) -> int:
     elif args.command == "levels":
         args.argv = argv
         select_levels(args)
+    elif args.command == "status":
+        rows = status(args.cache_dir)
+        print(json.dumps(rows, indent=1)) if args.json else _print_status(rows)
     elif args.command == "evaluate":
         name = args.name or args.env
         actor = SquashedGaussianActor.load(policy_path(name, Path(args.policy_dir)))

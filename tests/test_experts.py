@@ -66,30 +66,111 @@ def test_warm_start_from_another_run(tmp_path, monkeypatch):
         experts.main(["train", "Pendulum-v1", "--name", "cold", "--init-from", "nothing", *common])
 
 
-def test_levels_pick_expert_and_medium_from_one_runs_snapshots(tmp_path):
-    out, work = tmp_path / "policies", tmp_path / "work"
+def _pendulum_run(out, work, *extra):
     experts.main(["train", "Pendulum-v1", "--name", "run", "--steps", "500", "--out-dir", str(out), "--workdir",
                   str(work), "--learning-starts", "100", "--batch-size", "32", "--net", "16", "16",
                   "--checkpoint-every", "100", "--snapshot-every", "100", "--quick-eval-episodes", "1",
-                  "--eval-episodes", "1"])
-    # Pendulum's returns are negative; give the snapshots known positive ones so "a third" means something.
+                  "--eval-episodes", "1", *extra])
+
+
+def _fake_returns(monkeypatch, work, quick, full):
+    """Pendulum's returns are negative; give the snapshots known positive ones so "a third" means something.
+
+    ``quick`` are the returns recorded with the snapshots, ``full`` what the seeded evaluation measures."""
     progress = json.loads((work / "progress.json").read_text())
     assert [s["steps"] for s in progress["snapshots"]] == [100, 200, 300, 400, 500]
-    for snap, value in zip(progress["snapshots"], (10.0, 40.0, 90.0, 300.0, 250.0)):
-        snap["sampled_return_mean"] = value
+    by_fingerprint = {}
+    for snap, q, f in zip(progress["snapshots"], quick, full):
+        snap["sampled_return_mean"] = q
+        by_fingerprint[SquashedGaussianActor.load(work / "snapshots" / snap["file"]).fingerprint()] = f
     (work / "progress.json").write_text(json.dumps(progress))
+    evaluated = []
+
+    def evaluate(env, actor, episodes, seed=experts.EVAL_SEED, quick=False):
+        value = by_fingerprint[actor.fingerprint()]
+        evaluated.append(value)
+        entry = {"return_mean": value, "return_std": 0.0, "return_min": value, "return_max": value,
+                 "length_mean": 200.0}
+        return {"episodes": episodes, "seed": seed, "deterministic": entry, "sampled": entry,
+                "random": {"return_mean": -1000.0, "return_std": 0.0}}
+
+    monkeypatch.setattr(experts, "evaluate", evaluate)
+    return evaluated
+
+
+def test_levels_pick_expert_and_medium_by_full_evaluation(tmp_path, monkeypatch):
+    out, work = tmp_path / "policies", tmp_path / "work"
+    _pendulum_run(out, work)
+    (out / "Pendulum-v1-medium-snapshot-00999999.npz").write_bytes(b"stale")  # from an older selection
+    # Quick returns rank 500 above 400, but the full evaluation says 400 is the better expert (300).
+    _fake_returns(monkeypatch, work, quick=(10.0, 40.0, 90.0, 290.0, 310.0), full=(12.0, 45.0, 100.0, 300.0, 250.0))
     experts.main(["levels", "Pendulum-v1", "--run", "run", "--workdir", str(work), "--out-dir", str(out),
                   "--eval-episodes", "2"])
     expert = json.loads((out / "Pendulum-v1-expert.json").read_text())
     medium = json.loads((out / "Pendulum-v1-medium.json").read_text())
-    assert expert["train_steps"] == 400 and medium["train_steps"] == 300  # 90 is nearest 300 / 3
+    assert expert["train_steps"] == 400 and medium["train_steps"] == 300  # 100 is nearest 300 / 3
+    assert {c["steps"]: c["sampled_return"] for c in expert["candidates"]} == {500: 250.0, 400: 300.0, 300: 100.0}
     assert [s["policy"] for s in medium["snapshots"]] == [f"Pendulum-v1-medium-snapshot-{k:08d}"
                                                           for k in (100, 200, 300)]
+    assert not (out / "Pendulum-v1-medium-snapshot-00999999.npz").exists()
     for name in ("Pendulum-v1-expert", "Pendulum-v1-medium", "Pendulum-v1-medium-snapshot-00000200"):
         assert (out / f"{name}.npz").is_file()
     snapshot = SquashedGaussianActor.load(work / "snapshots" / "step00000400.npz")
-    assert expert["actor_sha256"] == snapshot.fingerprint() and expert["evaluation"]["episodes"] == 2
-    assert medium["fraction_of_expert_return"] == pytest.approx(
-        medium["evaluation"]["sampled"]["return_mean"] / expert["evaluation"]["sampled"]["return_mean"])
+    assert expert["actor_sha256"] == snapshot.fingerprint()
+    assert medium["fraction_of_expert_return"] == pytest.approx(100.0 / 300.0)
     with pytest.raises(SystemExit, match="no run at"):
         experts.main(["levels", "Pendulum-v1", "--run", "missing", "--workdir", str(tmp_path / "none")])
+
+
+def test_levels_refuse_a_medium_outside_a_quarter_to_045_of_the_expert(tmp_path, monkeypatch):
+    out, work = tmp_path / "policies", tmp_path / "work"
+    _pendulum_run(out, work)
+    # Returns jump from 5% to 80% of the expert: nothing is near a third.
+    _fake_returns(monkeypatch, work, quick=(5.0, 15.0, 240.0, 300.0, 280.0), full=(5.0, 15.0, 240.0, 300.0, 280.0))
+    with pytest.raises(SystemExit, match=r"no snapshot of run reaches 0.25-0.45 of the expert's 300.0"):
+        experts.main(["levels", "Pendulum-v1", "--run", "run", "--workdir", str(work), "--out-dir", str(out)])
+    assert not (out / "Pendulum-v1-expert.json").exists()
+
+
+def test_tqc_run_resumes_from_a_weights_only_checkpoint_and_shows_in_status(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("DRWKV_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "policies"
+    common = ["--algo", "tqc", "--name", "loco", "--out-dir", str(out), "--learning-starts", "50",
+              "--batch-size", "16", "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "1",
+              "--snapshot-every", "100", "--quick-eval-episodes", "1", "--commit-checkpoints"]
+    experts.main(["train", "Pendulum-v1", "--steps", "200", *common])
+    committed = out / "runs" / "loco-seed0"
+    assert (committed / "model.zip").is_file() and not (committed / "replay_buffer.pkl").exists()
+    assert json.loads((committed / "progress.json").read_text())["algo"] == "tqc"
+    report = json.loads((out / "loco.json").read_text())
+    assert report["algorithm"].startswith("TQC (sb3-contrib")
+    # A fresh machine: no cache, only the committed weights-only copy. The run goes on with a fresh buffer.
+    monkeypatch.setenv("DRWKV_CACHE", str(tmp_path / "fresh-cache"))
+    experts.main(["train", "Pendulum-v1", "--steps", "300", *common])
+    progress = json.loads((tmp_path / "fresh-cache" / "experts" / "loco-seed0" / "progress.json").read_text())
+    assert progress["steps"] == 300 and len(progress["buffer_resets"]) == 1
+    assert progress["buffer_resets"][0]["steps"] == 200
+    capsys.readouterr()
+    rows = {row["run"]: row for row in experts.status()}
+    assert rows["loco-seed0"]["steps"] == 300 and rows["loco-seed0"]["target_steps"] == 300
+    assert rows["loco-seed0"]["latest_eval_steps"] == 300 and rows["loco-seed0"]["eta_hours"] == 0
+    experts.main(["status"])
+    assert "| loco-seed0 | tqc | 300 | 300 |" in capsys.readouterr().out
+
+
+def test_corrupt_or_other_algorithm_checkpoints_are_refused_and_left_alone(tmp_path):
+    out, work = tmp_path / "policies", tmp_path / "work"
+    common = ["--out-dir", str(out), "--workdir", str(work), "--learning-starts", "50", "--batch-size", "16",
+              "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "1"]
+    experts.main(["train", "Pendulum-v1", "--steps", "100", *common])
+    with pytest.raises(SystemExit, match=r"run Pendulum-v1 .* is SAC, not TQC \(pass --algo sac"):
+        experts.main(["train", "Pendulum-v1", "--steps", "200", "--algo", "tqc", *common])
+    progress = json.loads((work / "progress.json").read_text())
+    progress["algo"] = "tqc"  # a progress file that disagrees with its model
+    (work / "progress.json").write_text(json.dumps(progress))
+    with pytest.raises(SystemExit, match=r"holds a SAC model, not TQC"):
+        experts.main(["train", "Pendulum-v1", "--steps", "200", "--algo", "tqc", *common])
+    (work / "model.zip").write_bytes(b"not a zip")
+    with pytest.raises(SystemExit, match=r"model.zip is corrupt or not an SB3 model"):
+        experts.main(["train", "Pendulum-v1", "--steps", "200", "--algo", "tqc", *common])
+    assert (work / "model.zip").read_bytes() == b"not a zip"
