@@ -69,6 +69,8 @@ def read_d4rl(path: str | os.PathLike, env_id: str | None = None, name: str | No
             stored_min = _read_float(file, METADATA_PREFIX + "ref_min_score")
             stored_max = _read_float(file, METADATA_PREFIX + "ref_max_score")
             stored_extra = _read_text(file, METADATA_PREFIX + "extra_json")
+            stored_env_kwargs = _read_text(file, METADATA_PREFIX + "env_kwargs_json")
+            stored_max_steps = _read_float(file, METADATA_PREFIX + "max_episode_steps")
     except DatasetError:
         raise
     except (OSError, KeyError, RuntimeError) as error:
@@ -98,6 +100,9 @@ def read_d4rl(path: str | os.PathLike, env_id: str | None = None, name: str | No
         ref_min_score=stored_min if stored_min is not None else default_min,
         ref_max_score=stored_max if stored_max is not None else default_max,
         extra=json.loads(stored_extra) if stored_extra else {},
+        # The recorded environment's settings belong to the stored id, not to an id given instead.
+        env_kwargs=json.loads(stored_env_kwargs) if stored_env_kwargs and not env_id else {},
+        max_episode_steps=int(stored_max_steps) if stored_max_steps is not None and not env_id else None,
     )
     try:
         dataset = TrajectoryDataset(**arrays, next_observations=next_observations, metadata=metadata)
@@ -135,6 +140,8 @@ def write_d4rl(dataset: TrajectoryDataset, path: str | os.PathLike, compression:
             "ref_min_score": np.nan if meta.ref_min_score is None else meta.ref_min_score,
             "ref_max_score": np.nan if meta.ref_max_score is None else meta.ref_max_score,
             "extra_json": json.dumps(meta.extra, sort_keys=True),
+            "env_kwargs_json": json.dumps(meta.env_kwargs, sort_keys=True),
+            "max_episode_steps": np.nan if meta.max_episode_steps is None else meta.max_episode_steps,
         }
         for key, value in scalars.items():
             file.create_dataset(METADATA_PREFIX + key, data=value, track_times=False)

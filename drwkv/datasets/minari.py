@@ -1,8 +1,14 @@
 """Minari dataset folders, read from a local path without the minari package.
 
 A dataset folder holds ``data/metadata.json`` and ``data/main_data.hdf5``; the HDF5 file has one group
-``episode_{i}`` per episode with ``observations`` (T+1 rows: the final observation is included),
-``actions``, ``rewards``, ``terminations`` and ``truncations`` (T rows each).
+``episode_{i}`` per episode (ids 0 .. n-1) with ``observations`` (T+1 rows: the final observation is
+included), ``actions``, ``rewards``, ``terminations`` and ``truncations`` (T rows each).
+
+The metadata says what the arrays mean, and is read before them: the storage format (``data_format``;
+only Minari's default ``hdf5`` is read), the observation and action spaces (only flat ``Box`` vectors
+feed a decision model; image observations, which Minari stores JPEG-encoded by default, are refused
+rather than read as bytes) and the recorded environment (``env_spec``, or ``eval_env_spec`` where the
+dataset names a separate evaluation environment), with its constructor kwargs and time limit.
 """
 from __future__ import annotations
 
@@ -11,6 +17,7 @@ import os
 import re
 import warnings
 from pathlib import Path
+from typing import Any
 
 import h5py
 import numpy as np
@@ -21,6 +28,7 @@ from drwkv.datasets.validation import DatasetError, as_flags, as_float32, check_
 
 EPISODE_KEYS = ("observations", "actions", "rewards", "terminations", "truncations")
 EPISODE_GROUP = re.compile(r"^episode_(\d+)$")
+JPEG_MAGIC = (0xFF, 0xD8, 0xFF)  # the first bytes of every JPEG file
 
 
 def _data_dir(path: Path) -> Path:
@@ -30,49 +38,116 @@ def _data_dir(path: Path) -> Path:
     return path
 
 
-def _env_id(metadata: dict) -> str | None:
-    spec = metadata.get("env_spec")
-    if isinstance(spec, str):
+def _json_value(metadata: dict, key: str) -> Any:
+    """A metadata entry that Minari stores either as a JSON string or as an object."""
+    value = metadata.get(key)
+    if isinstance(value, str):
         try:
-            spec = json.loads(spec)
+            return json.loads(value)
         except json.JSONDecodeError:
             return None
-    if isinstance(spec, dict) and isinstance(spec.get("id"), str):
-        return spec["id"]
-    return None
+    return value
 
 
-def read_minari(path: str | os.PathLike, name: str | None = None) -> TrajectoryDataset:
+def _recorded_env(metadata: dict, context: str) -> tuple[str | None, dict, int | None]:
+    """The environment id, constructor kwargs and time limit the dataset recorded (evaluation env first)."""
+    for key in ("eval_env_spec", "env_spec"):
+        spec = _json_value(metadata, key)
+        if isinstance(spec, dict) and isinstance(spec.get("id"), str):
+            kwargs = spec.get("kwargs") or {}
+            if not isinstance(kwargs, dict):
+                raise DatasetError(f"{context}: metadata.json {key}.kwargs must be an object, got {kwargs!r}")
+            steps = spec.get("max_episode_steps")
+            return spec["id"], dict(kwargs), None if steps is None else int(steps)
+    return None, {}, None
+
+
+def _describe_space(space: dict) -> str:
+    shape = "x".join(str(n) for n in space.get("shape") or ())
+    return f"{space.get('type')} {shape} {space.get('dtype', '')}".strip()
+
+
+def _check_spaces(metadata: dict, context: str) -> None:
+    """Only flat Box observations and actions can become a trajectory dataset; say so before reading."""
+    for key, what in (("observation_space", "observations"), ("action_space", "actions")):
+        space = _json_value(metadata, key)
+        if not isinstance(space, dict):
+            continue  # older or hand-written datasets: the arrays themselves are checked below
+        if space.get("type") != "Box":
+            raise DatasetError(f"{context}: {what} are a {space.get('type')} space; only flat Box {what} "
+                               "(vectors) can be read into a trajectory dataset")
+        shape = space.get("shape") or ()
+        if len(shape) != 1:
+            if what == "observations" and space.get("dtype") == "uint8" and len(shape) in (2, 3):
+                encoding = "JPEG-encoded" if metadata.get("jpeg_encoding", True) else "raw"
+                raise DatasetError(f"{context}: observations are {_describe_space(space)} images ({encoding}); "
+                                   "image observations are not supported yet (the models take flat vectors)")
+            raise DatasetError(f"{context}: {what} are {_describe_space(space)}; only flat (1-D) Box {what} "
+                               "can be read into a trajectory dataset")
+
+
+def _check_observation_array(values: np.ndarray, where: str) -> None:
+    """The arrays-level twin of ``_check_spaces``, for datasets whose metadata names no spaces."""
+    if values.dtype == object or values.ndim > 2:
+        raise DatasetError(f"{where}: 'observations' have shape {values.shape[1:]} per step (dtype {values.dtype}); "
+                           "image observations are not supported yet (the models take flat vectors)")
+    if values.dtype == np.uint8 and values.ndim == 2 and values.shape[1] >= 3 and \
+            (values[:, :3] == JPEG_MAGIC).all():
+        raise DatasetError(f"{where}: 'observations' are JPEG-encoded images (every row starts with a JPEG "
+                           "header); image observations are not supported yet")
+
+
+def _contiguous_groups(file: h5py.File, context: str) -> list[tuple[int, str]]:
+    groups = sorted((int(match.group(1)), key) for key in file.keys() if (match := EPISODE_GROUP.match(key)))
+    if not groups:
+        raise DatasetError(f"{context}: main_data.hdf5 holds no episode_{{i}} groups (empty dataset)")
+    ids = [episode_id for episode_id, _ in groups]
+    if ids != list(range(len(ids))):
+        missing = sorted(set(range(ids[-1] + 1)) - set(ids))
+        shown = ", ".join(f"episode_{i}" for i in missing[:5]) + (" ..." if len(missing) > 5 else "")
+        raise DatasetError(f"{context}: episode ids are not contiguous: missing {shown} of episode_0 .. "
+                           f"episode_{ids[-1]} (a partly written or edited dataset?)")
+    return groups
+
+
+def read_minari(path: str | os.PathLike, name: str | None = None, env_id: str | None = None) -> TrajectoryDataset:
     """Reads a local Minari dataset folder into a validated ``TrajectoryDataset``.
 
     Episode boundaries are explicit in Minari, so every episode is complete. An episode whose last step
     is neither terminated nor truncated is counted (``metadata.extra['unflagged_episode_ends']``),
     reported with a warning, and marked as a timeout at its last step so the boundary survives.
+    ``env_id`` names the environment of a dataset whose metadata names none (or overrides it; the
+    recorded kwargs and time limit are kept only when it is the recorded id).
     """
-    path = Path(path)
+    path = Path(path).expanduser()
     data_dir = _data_dir(path)
     metadata_path, hdf5_path = data_dir / "metadata.json", data_dir / "main_data.hdf5"
     context = f"Minari dataset {str(path)!r}"
     if not path.is_dir():
         raise DatasetError(f"{context}: no such folder")
-    for required in (metadata_path, hdf5_path):
-        if not required.is_file():
-            raise DatasetError(f"{context}: missing {required} (a Minari folder has data/metadata.json "
-                               "and data/main_data.hdf5)")
+    layout = "a Minari folder has data/metadata.json and data/main_data.hdf5"
+    if not metadata_path.is_file():
+        raise DatasetError(f"{context}: missing {metadata_path} ({layout})")
     try:
         metadata = json.loads(metadata_path.read_text())
     except json.JSONDecodeError as error:
         raise DatasetError(f"{context}: data/metadata.json is not valid JSON: {error}") from error
+    data_format = metadata.get("data_format", "hdf5")
+    if data_format != "hdf5":
+        raise DatasetError(f"{context}: stored in Minari's {data_format!r} format; only the 'hdf5' format "
+                           "(Minari's default) is supported. Re-create the dataset with data_format='hdf5'")
+    if not hdf5_path.is_file():
+        raise DatasetError(f"{context}: missing {hdf5_path} ({layout})")
+    _check_spaces(metadata, context)
+    recorded_id, env_kwargs, max_episode_steps = _recorded_env(metadata, context)
+    if env_id is not None and env_id != recorded_id:
+        env_kwargs, max_episode_steps = {}, None  # the recorded settings belong to another environment
+    env_id = env_id or recorded_id
 
     episodes = []
     try:
         with h5py.File(hdf5_path, "r") as file:
-            groups = sorted(
-                ((int(match.group(1)), key) for key in file.keys() if (match := EPISODE_GROUP.match(key))),
-            )
-            if not groups:
-                raise DatasetError(f"{context}: main_data.hdf5 holds no episode_{{i}} groups (empty dataset)")
-            for episode_id, key in groups:
+            for episode_id, key in _contiguous_groups(file, context):
                 where = f"{context}, {key}"
                 group = file[key]
                 missing = [k for k in EPISODE_KEYS if k not in group]
@@ -91,6 +166,9 @@ def read_minari(path: str | os.PathLike, name: str | None = None) -> TrajectoryD
             f"{context}: main_data.hdf5 cannot be read (truncated or corrupt file?): {error}"
         ) from error
 
+    if env_id is None:
+        raise DatasetError(f"{context}: the dataset names no environment (metadata.json has no env_spec); "
+                           "name it with --env-id (e.g. --env-id Hopper-v5)")
     expected = metadata.get("total_episodes")
     if expected is not None and int(expected) != len(episodes):
         raise DatasetError(
@@ -104,6 +182,7 @@ def read_minari(path: str | os.PathLike, name: str | None = None) -> TrajectoryD
     unflagged = 0
     for where, raw in episodes:
         steps = np.asarray(raw["actions"]).shape[0]
+        _check_observation_array(np.asarray(raw["observations"]), where)
         observations = as_float32(raw["observations"], where, "observations")
         if observations.ndim == 1:
             observations = observations[:, None]
@@ -134,7 +213,6 @@ def read_minari(path: str | os.PathLike, name: str | None = None) -> TrajectoryD
         for key, values in episode.items():
             parts[key].append(values)
 
-    env_id = _env_id(metadata) or str(metadata.get("dataset_id", path.name))
     default_min, default_max = reference_scores(env_id)
     ref_min = metadata.get("ref_min_score", default_min)
     ref_max = metadata.get("ref_max_score", default_max)
@@ -147,6 +225,8 @@ def read_minari(path: str | os.PathLike, name: str | None = None) -> TrajectoryD
             ref_min_score=None if ref_min is None else float(ref_min),
             ref_max_score=None if ref_max is None else float(ref_max),
             extra={"unflagged_episode_ends": unflagged},
+            env_kwargs=env_kwargs,
+            max_episode_steps=max_episode_steps,
         ),
     )
     if unflagged:

@@ -31,6 +31,22 @@ class DatasetMetadata:
     ref_min_score: float | None = None
     ref_max_score: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    # The environment as the dataset recorded it (Minari's env_spec): keyword arguments of its constructor
+    # and its time limit. Evaluation rebuilds exactly this environment, not the id's defaults.
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    max_episode_steps: int | None = None
+
+    def env_make_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for ``gym.make(env_id, ...)`` that rebuild the recorded environment."""
+        kwargs = dict(self.env_kwargs)
+        if self.max_episode_steps is not None:
+            kwargs["max_episode_steps"] = self.max_episode_steps
+        return kwargs
+
+    def env_description(self) -> str:
+        """``Hopper-v5(exclude_current_positions_from_observation=False, max_episode_steps=40)``."""
+        settings = ", ".join(f"{key}={value!r}" for key, value in self.env_make_kwargs().items())
+        return f"{self.env_id}({settings})" if settings else self.env_id
 
 
 @dataclass(frozen=True)

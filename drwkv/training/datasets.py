@@ -17,17 +17,22 @@ def dataset_names() -> list[str]:
     ]
 
 
-def open_dataset(name: str, cache_dir: str | None = None, episodes: int = 300) -> TrajectoryDataset:
+def open_dataset(name: str, cache_dir: str | None = None, episodes: int = 300,
+                 env_id: str | None = None) -> TrajectoryDataset:
     """``name`` is a path (``.hdf5``/``.h5`` file in D4RL layout, or a Minari dataset folder) or a dataset
     name such as ``dclaw-T0-expert`` (``episodes`` episodes) or ``hopper-medium``, loaded from the cache or
-    built there from the committed policies."""
+    built there from the committed policies. ``env_id`` names the environment of a file or folder that
+    names none (or overrides the one it names)."""
     from drwkv.data import dclaw_dataset, locomotion_dataset
 
     path = Path(name).expanduser()
     if path.is_file():
-        return read_d4rl(path)
+        return read_d4rl(path, env_id=env_id)
     if path.is_dir():
-        return read_minari(path)
+        return read_minari(path, env_id=env_id)
+    if env_id is not None:
+        raise ValueError(f"--env-id applies to dataset files and folders; {name!r} is a named dataset "
+                         "whose environment is known")
     if match := DCLAW_NAME.match(name):
         return dclaw_dataset(int(match.group(1)), episodes=episodes, cache=cache_dir, progress=True)
     for env in LOCOMOTION_IDS:
