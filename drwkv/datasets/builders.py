@@ -48,7 +48,7 @@ def load_policy(name: str, policy_dir: Path | None = None, needed_for: str = "")
             train_hint = f"python -m drwkv.experts train {env} --name {name}"
         raise MissingPolicyError(
             f"no committed policy {name!r} (looked for {path}){' for ' + needed_for if needed_for else ''}; "
-            f"train one with `{train_hint} ...` (see the README's Datasets section), or build from the "
+            f"train one with `{train_hint} ...` (see docs/datasets.md), or build from the "
             "policies that exist (`python -m drwkv.data list`)"
         )
     report = json.loads(json_path.read_text()) if json_path.is_file() else {}

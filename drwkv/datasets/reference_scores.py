@@ -1,7 +1,7 @@
 """D4RL's reference returns for normalised scores (random policy = 0, expert = 100).
 
 These are D4RL's numbers for the v2 locomotion environments; we apply them to gymnasium's v5
-environments too, which makes normalised scores on our own data approximate (see the README).
+environments too, which makes normalised scores on our own data approximate (see docs/datasets.md).
 """
 from __future__ import annotations
 
