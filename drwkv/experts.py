@@ -140,6 +140,8 @@ def _callbacks(args, workdir: Path, progress: dict):
             progress["train_seconds"] += now - self.last_time
             self.last_time = now
             progress["steps"] = int(self.model.num_timesteps)
+            # (steps, training seconds) at each checkpoint: `status` takes the recent rate for its ETA.
+            progress.setdefault("timeline", []).append([progress["steps"], round(progress["train_seconds"], 1)])
             # Write to temporary names and rename, so a kill mid-save leaves the previous checkpoint.
             self.model.save(workdir / "model.tmp.zip")
             self.model.save_replay_buffer(workdir / "replay_buffer.tmp.pkl")
@@ -547,6 +549,9 @@ def run_status(name: str, path: Path, progress: dict) -> dict:
         return None if value is None or low is None else 100 * (value - low) / (high - low)
 
     rate = steps / seconds if seconds > 0 else None
+    timeline = progress.get("timeline", [])[-6:]  # the recent rate: learning is slower than the first steps
+    if len(timeline) >= 2 and timeline[-1][1] > timeline[0][1]:
+        rate = (timeline[-1][0] - timeline[0][0]) / (timeline[-1][1] - timeline[0][1])
     remaining = None if target is None or progress.get("stopped") else max(target - steps, 0)
     return {"run": name, "algo": progress.get("algo", "sac"), "steps": steps, "target_steps": target,
             "latest_eval_steps": None if latest is None else latest["steps"], "latest_sampled_return": latest_return,
