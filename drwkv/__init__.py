@@ -1,7 +1,7 @@
 """drwkv: Decision-RWKV on CPUs.
 
 ``import drwkv`` loads the C++ WKV kernels (``drwkv.ops``) and registers the D'Claw gymnasium
-environments (``drwkv/DClawTurnFixed-T0-v0`` ... ``drwkv/DClawTurnRandom-T9-v0``).
+environments (``drwkv/DClawTurnFixed-T0-v1`` ... ``drwkv/DClawTurnRandom-T9-v1``).
 """
 from drwkv import ops  # noqa: F401  (fails with build instructions when the extension is missing)
 from drwkv_envs.registration import register_envs as _register_envs

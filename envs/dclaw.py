@@ -6,13 +6,29 @@ A lean environment over the ``mujoco`` bindings (no mujoco-py, no gymnasium Mujo
 - observation (21, float32): 9 joint positions, 9 joint velocities, cos and sin of the valve angle, and
   the signed angle error to the target wrapped to [-pi, pi).
 - action (9, float32) in [-1, 1]: joint targets mapped linearly onto the commanded joint ranges; each
-  step's change of target is bounded by the joint speed limit (pi rad/s) times the step (0.1 s).
+  step's target may lie at most the joint speed limit (pi rad/s) times the step (0.1 s) away from the
+  joint's *current position* (ROBEL's action pipeline), so a blocked finger's target cannot run ahead.
 - 40 substeps of 2.5 ms per step (10 Hz); episodes are truncated after 40 steps, never terminated.
-- fixed task: start at 0, target pi; random task: start in +-pi/3, target pi +- pi/3.
+- fixed task: start at 0, target pi; random task: start in +-pi/3, target pi +- pi/3. The target is
+  kept as ROBEL keeps it: wrapped into [-pi, pi) and rounded to float32, so the fixed task's first
+  angle error is +3.1415926 (float32(-pi) lies just beyond -pi).
+- ``valve_collision``: "hull" (default; the benchmark's convex-hull valve shapes) or "exact" (the
+  concave outlines as unions of convex pieces); see ``drwkv_envs.valves``.
 - ``reset_noise_scale`` (default 0, as in ROBEL): uniform noise of that many radians on the nine finger
   joints at every reset (the claw then holds that pose until it acts). The fixed task is otherwise fully
   deterministic, so a deterministic policy would repeat one episode; a little noise makes a success
   *rate* measurable.
+
+Version History
+- v1: follows the ten-valve benchmark (RL_LL_DClaw_Benchmark on ROBEL) on geometry, contact and control:
+  fingers FF/MF/TH at 60/300/180 degrees (clockwise; v0 had 90/210/330 counter-clockwise, so v0's qpos
+  blocks are permuted relative to v1 and the published data), valve orientation at angle 0, per-valve
+  top heights (27/25/37 mm above a stretched fingertip; v0: 35 mm for all), per-step target change
+  measured from the current joint position (v0: from the previous target), elliptic cones, condim 4,
+  0.5 mm margin, 50 solver iterations, finger-finger contact, convex-hull valve collision by default,
+  valve density 1000 (v0: 400), fingertip capsule ending 84 mm past the last joint (v0: 76),
+  hard joint limits j0 -0.45..1.35 and j1/j2 +-2, float32 target, no actuator force cap (v0: 3 N m).
+- v0: first version (removed; its experts and datasets do not transfer).
 """
 from __future__ import annotations
 
@@ -40,6 +56,11 @@ NUM_JOINTS = 9
 OBS_DIM = 21
 
 
+def robel_target(angle: float) -> float:
+    """A target angle as ROBEL stores it: wrapped into [-pi, pi), then rounded to float32."""
+    return float(np.float32(task.wrap_angle(float(angle))))
+
+
 class DClawTurnEnv(gym.Env):
     """Turn valve ``valve`` (0..9); ``randomize`` selects the random start/target variant."""
 
@@ -47,7 +68,8 @@ class DClawTurnEnv(gym.Env):
 
     def __init__(self, valve: int = 0, randomize: bool = False, render_mode: str | None = None,
                  width: int = 480, height: int = 480, camera: str = "main",
-                 episode_steps: int = EPISODE_STEPS, reset_noise_scale: float = 0.0):
+                 episode_steps: int = EPISODE_STEPS, reset_noise_scale: float = 0.0,
+                 valve_collision: str = "hull"):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"DClawTurnEnv: render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not isinstance(episode_steps, int) or episode_steps < 1:
@@ -57,7 +79,9 @@ class DClawTurnEnv(gym.Env):
             raise ValueError("DClawTurnEnv: reset_noise_scale must be a number in [0, 0.5] radians, "
                              f"got {reset_noise_scale!r}")
         self.reset_noise_scale = float(reset_noise_scale)
-        self.model = mujoco.MjModel.from_xml_string(claw.build_mjcf(valve))  # validates `valve`
+        # build_mjcf validates `valve` and `valve_collision`
+        self.model = mujoco.MjModel.from_xml_string(claw.build_mjcf(valve, valve_collision))
+        self.valve_collision = valve_collision
         self.valve = int(valve)
         self.randomize = bool(randomize)
         self.render_mode = render_mode
@@ -144,7 +168,7 @@ class DClawTurnEnv(gym.Env):
             target = float(options.get("target_angle", target))
             if not (math.isfinite(start) and math.isfinite(target)):
                 raise ValueError(f"DClawTurnEnv.reset: angles must be finite, got {start}, {target}")
-        self.target_angle = float(target)
+        self.target_angle = robel_target(target)
 
         mujoco.mj_resetData(self.model, self.data)
         self._finger_qpos[:] = self.reset_pose
@@ -158,8 +182,8 @@ class DClawTurnEnv(gym.Env):
         # The claw holds the pose it starts in (the noisy one, if any), so the noise is not undone at once.
         np.clip(self._finger_qpos, self._ctrl_low, self._ctrl_high, out=self._target_ctrl)
         self.data.ctrl[:] = self._target_ctrl
-        self.model.site_pos[self._target_site, 0] = -self._mark_radius * math.sin(self.target_angle)
-        self.model.site_pos[self._target_site, 1] = self._mark_radius * math.cos(self.target_angle)
+        self.model.site_pos[self._target_site, 0] = self._mark_radius * math.cos(self.target_angle)
+        self.model.site_pos[self._target_site, 1] = self._mark_radius * math.sin(self.target_angle)
         mujoco.mj_forward(self.model, self.data)
         self._steps = 0
         return self._observation(), self.state_info()
@@ -186,8 +210,10 @@ class DClawTurnEnv(gym.Env):
     def step(self, action):
         a = np.clip(self._check_action(action), -1.0, 1.0)  # a new array: the caller's action stays as it was
         target = self._ctrl_mid + a * self._ctrl_half
-        # The speed bound limits how far the commanded position may move in one control step.
-        np.clip(target, self._target_ctrl - self._max_delta, self._target_ctrl + self._max_delta, out=target)
+        # The speed bound limits how far the target may lie from where the joint is now (ROBEL's
+        # pipeline), then the target is held inside the commanded range (MuJoCo's ctrlrange clamp).
+        current = self._finger_qpos
+        np.clip(target, current - self._max_delta, current + self._max_delta, out=target)
         np.clip(target, self._ctrl_low, self._ctrl_high, out=self._target_ctrl)
         self.data.ctrl[:] = self._target_ctrl
         mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)

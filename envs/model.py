@@ -1,15 +1,22 @@
 """MJCF of the D'Claw valve-turning scene: a three-finger, nine-joint claw above a hinged valve.
 
-Kinematic numbers come from ROBEL's D'Claw (docs/environments.md, "Robot"): finger bases on a 60 mm circle,
-120 degrees apart, under a mount 0.335 m up; per finger an abduction joint 14 mm below the base, then two
-flexion joints 67.5 mm and 68 mm further down, and a fingertip capsule (r 11 mm, half-length 20 mm) ending
-76 mm past the last joint. Joints have damping 0.1 and armature 0.001; position actuators (kp 10, as in the
-ten-valve benchmark) are limited to the commanded joint ranges.
+Kinematic numbers come from ROBEL's D'Claw and the ten-valve benchmark built on it (docs/environments.md):
+finger bases on a 60 mm circle, 120 degrees apart, under a mount 0.335 m up; per finger an abduction joint 14 mm below the
+base, then two flexion joints 67.5 mm and 68 mm further down, and a fingertip capsule (r 11 mm,
+half-length 20 mm) ending 84 mm past the last joint (the fingertip site, 76 mm past it, sits inside the
+capsule as in ROBEL). Joints have damping 0.1 and armature 0.001 and the benchmark's hard limits
+(j0 -0.45..1.35, j1/j2 +-2 rad); position actuators (kp 10, no force cap) command the narrower ranges.
 
-Finger frames: local +x points radially outward, +y along the counter-clockwise tangent, so a positive
-abduction (joint 0) swings the fingertip counter-clockwise (it turns the valve towards positive angles)
-and positive flexion (joints 1, 2) curls the fingertip inwards. The reset pose (0, -pi/3, pi/3) holds the
-fingertips open, outside and level with the valve top.
+Finger placement follows the benchmark (version 1): FF at 60 degrees, MF at 300 and TH at 180, i.e.
+qpos blocks 0, 1, 2 run clockwise seen from above. Finger frames: local +x points radially outward, +y
+along the counter-clockwise tangent, so a positive abduction (joint 0) swings the fingertip
+counter-clockwise (it turns the valve towards positive angles) and positive flexion (joints 1, 2) curls
+the fingertip inwards, as the benchmark's joints do. The reset pose (0, -pi/3, pi/3) holds the fingertips
+open, outside the valve.
+
+Contact and solver follow the benchmark too: elliptic friction cones, condim 4, a 0.5 mm contact margin,
+MuJoCo's default contact softness, 50 Newton iterations, and finger geoms that collide with each other as
+well as with the valve.
 """
 from __future__ import annotations
 
@@ -21,17 +28,27 @@ TIMESTEP = 0.0025  # s, the simulation step of the notes
 MOUNT_HEIGHT = 0.335  # finger bases, m above the table
 BASE_RADIUS = 0.06
 LINK_OFFSETS = (0.014, 0.0675, 0.068)  # base->joint0, joint0->joint1, joint1->joint2
-TIP_LENGTH = 0.076  # joint2 -> end of the fingertip
+TIP_LENGTH = 0.076  # joint2 -> the fingertip site
+TIP_REACH = 0.084  # joint2 -> the end of the fingertip capsule
 TIP_RADIUS, TIP_HALF_LENGTH = 0.011, 0.02
-# The valve top sits 35 mm above a fully stretched fingertip, so a finger that reaches down lands on the
-# valve or beside it and can push it sideways, even at full abduction (which lifts the tip about 24 mm).
-VALVE_TOP = MOUNT_HEIGHT - sum(LINK_OFFSETS) - TIP_LENGTH + 0.035
-FINGER_ANGLES = tuple(math.pi / 2 + 2 * math.pi * k / 3 for k in range(3))  # finger 0 on +y
-JOINT_RANGES = ((-0.48, 0.48), (-math.pi / 3, math.pi / 3), (-math.pi / 2, math.pi / 2))
+# Lowest point of a fully stretched finger (all joints 0); each valve's top sits its own clearance above it.
+STRETCHED_TIP = MOUNT_HEIGHT - sum(LINK_OFFSETS) - TIP_REACH
+# FF, MF, TH: the benchmark's placement, clockwise from above (qpos blocks 0, 1, 2).
+FINGER_ANGLES = (math.radians(60.0), math.radians(300.0), math.radians(180.0))
+FINGER_NAMES = ("FF", "MF", "TH")
+JOINT_RANGES = ((-0.48, 0.48), (-math.pi / 3, math.pi / 3), (-math.pi / 2, math.pi / 2))  # commanded
+JOINT_LIMITS = ((-0.45, 1.35), (-2.0, 2.0), (-2.0, 2.0))  # hard limits of the joints themselves
 RESET_POSE = (0.0, -math.pi / 3, math.pi / 3)
 KP = 10.0
-FORCE_LIMIT = 3.0  # N m, about a Dynamixel XM430's stall torque
 FRICTION = "0.2 0.005 0.0001"
+CONTACT_MARGIN = 0.0005  # m
+SOLVER_ITERATIONS = 50
+VALVE_DENSITY = 1000.0  # kg/m^3
+
+
+def valve_top(valve: int) -> float:
+    """Height of valve ``valve``'s top face above the table, m."""
+    return STRETCHED_TIP + valve_spec(valve).top_clearance
 
 _FINGER_RGBA = "0.15 0.15 0.17 1"
 _BRACKET_RGBA = "0.75 0.75 0.78 1"
@@ -42,8 +59,8 @@ def _finger(k: int) -> str:
     phi = FINGER_ANGLES[k]
     x, y = BASE_RADIUS * math.cos(phi), BASE_RADIUS * math.sin(phi)
     o0, o1, o2 = LINK_OFFSETS
-    (lo0, hi0), (lo1, hi1), (lo2, hi2) = JOINT_RANGES
-    tip_centre = TIP_LENGTH - TIP_RADIUS - TIP_HALF_LENGTH
+    (lo0, hi0), (lo1, hi1), (lo2, hi2) = JOINT_LIMITS
+    tip_centre = TIP_REACH - TIP_RADIUS - TIP_HALF_LENGTH
     return f"""
     <body name="finger{k}" pos="{x:.6g} {y:.6g} {MOUNT_HEIGHT}" euler="0 0 {phi:.6g}">
       <geom class="visual" type="box" size="0.017 0.023 0.007" pos="0 0 -0.004" rgba="{_BRACKET_RGBA}"/>
@@ -70,23 +87,22 @@ def _finger(k: int) -> str:
     </body>"""
 
 
-def build_mjcf(valve: int) -> str:
-    """The scene's MJCF text for valve ``valve`` (0..9)."""
-    spec = valve_spec(valve)
-    post_top = VALVE_TOP - spec.height
+def build_mjcf(valve: int, valve_collision: str = "hull") -> str:
+    """The scene's MJCF text for valve ``valve`` (0..9); ``valve_collision`` is "hull" or "exact"."""
+    spec = valve_spec(valve, valve_collision)
+    top = STRETCHED_TIP + spec.top_clearance
+    post_top = top - spec.height
     fingers = "".join(_finger(k) for k in range(3))
     actuators = "\n".join(
         f'    <position name="a_f{k}_j{j}" joint="f{k}_j{j}" kp="{KP}" '
-        f'ctrlrange="{JOINT_RANGES[j][0]:.12g} {JOINT_RANGES[j][1]:.12g}" '
-        f'forcerange="{-FORCE_LIMIT} {FORCE_LIMIT}"/>'
+        f'ctrlrange="{JOINT_RANGES[j][0]:.12g} {JOINT_RANGES[j][1]:.12g}"/>'
         for k in range(3) for j in range(3)
     )
     meshes = "\n    ".join(spec.meshes)
-    geoms = "\n      ".join(spec.geoms)
+    geoms = "\n        ".join(spec.geoms)
     return f"""<mujoco model="dclaw_turn_T{valve}">
   <compiler angle="radian" autolimits="true"/>
-  <!-- Newton converges in a few iterations on this small contact problem; capping them bounds the cost. -->
-  <option timestep="{TIMESTEP}" solver="Newton" iterations="20" ls_iterations="10"/>
+  <option timestep="{TIMESTEP}" solver="Newton" cone="elliptic" iterations="{SOLVER_ITERATIONS}"/>
   <size memory="2M"/>
   <visual>
     <global offwidth="1280" offheight="1280"/>
@@ -95,16 +111,16 @@ def build_mjcf(valve: int) -> str:
   </visual>
   <default>
     <joint damping="0.1" armature="0.001"/>
-    <!-- Stiff contacts (time constant 2 timesteps) keep fingertips from sinking millimetres into the valve. -->
-    <geom friction="{FRICTION}" solref="0.005 1"/>
+    <!-- MuJoCo's default contact softness (solref 0.02 1), as the benchmark; v0 used stiffer 0.005 1. -->
+    <geom friction="{FRICTION}" condim="4" margin="{CONTACT_MARGIN}"/>
     <default class="visual">
       <geom contype="0" conaffinity="0" density="0"/>
     </default>
     <default class="finger">
-      <geom contype="1" conaffinity="0" density="0" rgba="0.3 0.3 0.33 1"/>
+      <geom contype="1" conaffinity="1" density="0" rgba="0.3 0.3 0.33 1"/>
     </default>
     <default class="valve">
-      <geom density="400"/>
+      <geom density="{VALVE_DENSITY:g}"/>
     </default>
   </default>
   <asset>
@@ -126,12 +142,14 @@ def build_mjcf(valve: int) -> str:
           pos="0 0 {post_top / 2:.6g}" rgba="0.5 0.5 0.5 1"/>
     <geom class="visual" name="mount" type="cylinder" size="0.1 0.006" pos="0 0 {MOUNT_HEIGHT + 0.006}"
           rgba="0.55 0.55 0.6 0.6"/>
-    <site name="target_mark" pos="0 0.03 {VALVE_TOP + 0.004:.6g}" size="0.006" rgba="0.1 0.9 0.2 1"/>
+    <site name="target_mark" pos="0.03 0 {top + 0.004:.6g}" size="0.006" rgba="0.1 0.9 0.2 1"/>
     <!-- Fingers first: their nine joints are qpos/qvel 0..8 and the valve hinge is entry 9. -->{fingers}
-    <body name="valve" pos="0 0 {VALVE_TOP:.6g}" childclass="valve">
+    <body name="valve" pos="0 0 {top:.6g}" childclass="valve">
       <joint name="valve_hinge" type="hinge" axis="0 0 1" damping="0.1"/>
-      {geoms}
-      <site name="valve_mark" pos="0 0.03 0.001" size="0.008" rgba="0.9 0.1 0.1 1"/>
+      <frame pos="{spec.offset[0]:.6g} {spec.offset[1]:.6g} 0">
+        {geoms}
+      </frame>
+      <site name="valve_mark" pos="0.03 0 0.001" size="0.008" rgba="0.9 0.1 0.1 1"/>
     </body>
   </worldbody>
   <actuator>

@@ -1,7 +1,7 @@
 """Gymnasium ids of the D'Claw valve-turning tasks, registered without importing mujoco.
 
-``drwkv/DClawTurnFixed-T{i}-v0``: valve i, start 0, target pi.
-``drwkv/DClawTurnRandom-T{i}-v0``: valve i, start in +-pi/3, target pi +- pi/3.
+``drwkv/DClawTurnFixed-T{i}-v1``: valve i, start 0, target pi.
+``drwkv/DClawTurnRandom-T{i}-v1``: valve i, start in +-pi/3, target pi +- pi/3.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ ENTRY_POINT = "drwkv_envs.dclaw:DClawTurnEnv"
 
 
 def env_id(valve: int, randomize: bool = False) -> str:
-    return f"drwkv/DClawTurn{'Random' if randomize else 'Fixed'}-T{valve}-v0"
+    return f"drwkv/DClawTurn{'Random' if randomize else 'Fixed'}-T{valve}-v1"
 
 
 ALL_IDS = tuple(env_id(v, r) for r in (False, True) for v in range(NUM_VALVES))

@@ -5,7 +5,7 @@ import numpy as np
 
 from drwkv.datasets import DatasetMetadata, TrajectoryDataset
 
-ENV_ID = "drwkv/DClawTurnFixed-T0-v0"
+ENV_ID = "drwkv/DClawTurnFixed-T0-v1"
 
 
 def synthetic_dataset(episodes=6, length=40, obs_dim=21, act_dim=9, seed=0, env_id=ENV_ID) -> TrajectoryDataset:

@@ -26,7 +26,7 @@ from drwkv.datasets.sac_actor import SquashedGaussianActor
 OBS, ACT = 5, 2
 
 
-def metadata(name="toy", env_id="Toy-v0", **kwargs):
+def metadata(name="toy", env_id="Toy-v1", **kwargs):
     return DatasetMetadata(name=name, env_id=env_id, source="test", **kwargs)
 
 
@@ -221,7 +221,7 @@ def write_minari_folder(root, episodes, metadata_overrides=None):
             for key, values in episode.items():
                 group[key] = values
             group.attrs["id"] = index
-    meta = {"dataset_id": "mujoco/hopper/toy-v0", "total_episodes": len(episodes),
+    meta = {"dataset_id": "mujoco/hopper/toy-v1", "total_episodes": len(episodes),
             "total_steps": sum(len(e["actions"]) for e in episodes),
             "env_spec": json.dumps({"id": "Hopper-v5"}), "ref_min_score": -5.0, "ref_max_score": 50.0}
     meta.update(metadata_overrides or {})
@@ -403,7 +403,7 @@ def test_dclaw_build_from_a_policy_is_deterministic(tmp_path):
     np.testing.assert_array_equal(first.episode_lengths, [40, 40, 40])
     assert first.timeouts.sum() == 3 and not first.terminals.any()  # 40-step episodes end by time limit
     assert first.obs_dim == 21 and first.act_dim == 9
-    assert first.metadata.env_id == "drwkv/DClawTurnFixed-T0-v0"
+    assert first.metadata.env_id == "drwkv/DClawTurnFixed-T0-v1"
     assert (first.metadata.ref_min_score, first.metadata.ref_max_score) == (-700.0, 800.0)
     assert 0.0 <= first.metadata.extra["success_rate"] <= 1.0
     rebuilt = data_cli.dclaw_dataset(0, episodes=3, cache=tmp_path / "other", policy_dir=tmp_path, batch=3)

@@ -24,7 +24,7 @@ def task_files(tmp_path_factory):
     paths = []
     for t in TASKS:
         path = folder / f"T{t}.hdf5"
-        write_d4rl(synthetic_dataset(episodes=4, seed=t, env_id=f"drwkv/DClawTurnFixed-T{t}-v0"), path)
+        write_d4rl(synthetic_dataset(episodes=4, seed=t, env_id=f"drwkv/DClawTurnFixed-T{t}-v1"), path)
         paths.append(str(path))
     return paths
 

@@ -95,6 +95,11 @@ def build_dclaw(valve: int, episodes: int, seed: int = 0, policy_dir: Path | Non
         raise ValueError(f"build_dclaw: valve must be one of {list(DCLAW_VALVES)}, got {valve}")
     name = f"dclaw-T{valve}"
     policy = load_policy(name, policy_dir, needed_for=f"the {name}-expert dataset")
+    trained_on = policy.report.get("env_id")
+    if trained_on is not None and trained_on != gym_id(name):
+        raise MissingPolicyError(
+            f"policy {name!r} was trained on {trained_on}, not {gym_id(name)}; retrain it with "
+            f"`python -m drwkv.experts train {name} ...` (its JSON lists the command used)")
     result = rollout(lambda: make_env(name), policy.actor, seed=seed, episodes=episodes, sample=True,
                      batch=batch, progress=progress, description=f"{name}-expert")
     low, high = _reference_from_report(policy.report)

@@ -1,6 +1,6 @@
 """Short names for the environments we build data for, and where their committed policies live.
 
-``dclaw-T0`` .. ``dclaw-T9`` are the D'Claw valves (``drwkv/DClawTurnFixed-T{k}-v0``, registered on
+``dclaw-T0`` .. ``dclaw-T9`` are the D'Claw valves (``drwkv/DClawTurnFixed-T{k}-v1``, registered on
 ``import drwkv``); ``hopper``, ``halfcheetah`` and ``walker2d`` are gymnasium's v5 locomotion tasks.
 Policies are committed as package data under ``drwkv/expert_policies/<policy name>.npz`` + ``.json``.
 """
@@ -22,9 +22,9 @@ def env_keys() -> list[str]:
 
 
 def gym_id(key: str) -> str:
-    """'dclaw-T3' -> 'drwkv/DClawTurnFixed-T3-v0', 'hopper' -> 'Hopper-v5'; gymnasium ids pass through."""
+    """'dclaw-T3' -> 'drwkv/DClawTurnFixed-T3-v1', 'hopper' -> 'Hopper-v5'; gymnasium ids pass through."""
     if match := DCLAW_KEY.match(key):
-        return f"drwkv/DClawTurnFixed-T{match.group(1)}-v0"
+        return f"drwkv/DClawTurnFixed-T{match.group(1)}-v1"
     if key in LOCOMOTION_IDS:
         return LOCOMOTION_IDS[key]
     if key in gym.registry:
