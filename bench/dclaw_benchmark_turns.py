@@ -70,7 +70,8 @@ class BenchmarkScene:
         self.motor_hull_geoms = []
         hull_mesh = self.model.mesh("motor_hull").id
         for g in range(self.model.ngeom):
-            if self.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and self.model.geom_dataid[g] == hull_mesh:
+            is_mesh = self.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+            if is_mesh and self.model.geom_dataid[g] == hull_mesh:
                 self.model.geom_contype[g] = self.model.geom_conaffinity[g] = 0
                 self.motor_hull_geoms.append(g)
         self.finger_qpos = [int(self.model.jnt_qposadr[self.model.joint(j).id]) for j in FINGER_JOINTS]
@@ -174,7 +175,8 @@ def main(argv=None) -> None:
                 "commit": args.commit,
                 "files": "robel/dclaw/assets/turn_<k>_tactile.xml (valves robel/robel-scenes/dclaw_stations)",
                 "mujoco": mujoco.__version__,
-                "method": ("benchmark MJCF loaded under the mujoco bindings with XML declarations removed and "
+                "method": ("benchmark MJCF loaded under the mujoco bindings with XML declarations removed "
+                           "and "
                            "the station motor hull's contacts switched off; ROBEL's action pipeline (map to "
                            "commanded ranges, clip, limit to pi rad/s x 0.1 s from the current joint "
                            "position, 40 x 2.5 ms); reset to (0, -pi/3, pi/3) x 3 at the start angle; "

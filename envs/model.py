@@ -1,10 +1,10 @@
 """MJCF of the D'Claw valve-turning scene: a three-finger, nine-joint claw above a hinged valve.
 
 Kinematic numbers come from ROBEL's D'Claw and the ten-valve benchmark built on it (docs/environments.md):
-finger bases on a 60 mm circle, 120 degrees apart, under a mount 0.335 m up; per finger an abduction joint 14 mm below the
-base, then two flexion joints 67.5 mm and 68 mm further down, and a fingertip capsule (r 11 mm,
-half-length 20 mm) ending 84 mm past the last joint (the fingertip site, 76 mm past it, sits inside the
-capsule as in ROBEL). Joints have damping 0.1 and armature 0.001 and the benchmark's hard limits
+finger bases on a 60 mm circle, 120 degrees apart, under a mount 0.335 m up; per finger an abduction joint
+14 mm below the base, then two flexion joints 67.5 mm and 68 mm further down, and a fingertip capsule
+(r 11 mm, half-length 20 mm) ending 84 mm past the last joint (the fingertip site, 76 mm past it, sits
+inside the capsule as in ROBEL). Joints have damping 0.1 and armature 0.001 and the benchmark's hard limits
 (j0 -0.45..1.35, j1/j2 +-2 rad); position actuators (kp 10, no force cap) command the narrower ranges.
 
 Finger placement follows the benchmark (version 1): FF at 60 degrees, MF at 300 and TH at 180, i.e.

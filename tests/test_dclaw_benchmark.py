@@ -57,7 +57,8 @@ def test_fixture_records_its_provenance_and_method():
     assert len(provenance["commit"]) == 40
     assert "motor hull" in provenance["method"] and "current joint position" in provenance["method"]
     assert FIXTURE["gait"] == [list(step) for step in GAIT]  # the gait we replay is the one measured
-    assert len(FIXTURE["ring_starts"]) == 12 and all(-math.pi - 1e-6 <= a < math.pi for a in FIXTURE["ring_starts"])
+    starts = FIXTURE["ring_starts"]
+    assert len(starts) == 12 and all(-math.pi - 1e-6 <= a < math.pi for a in starts)
     assert sorted(FIXTURE["turns"]) == [f"T{v}" for v in range(10)]
 
 

@@ -124,7 +124,8 @@ def test_claw_kinematics_actuators_and_limits(fixed_envs):
         assert np.linalg.norm(m.body(f"finger{k}_link2").pos) == pytest.approx(0.068)
         tip = m.geom(f"f{k}_tip")
         assert tip.size[:2] == pytest.approx([0.011, 0.02])
-        assert math.atan2(base.pos[1], base.pos[0]) % (2 * PI) == pytest.approx(math.radians((60, 300, 180)[k]))
+        angle = math.atan2(base.pos[1], base.pos[0]) % (2 * PI)
+        assert angle == pytest.approx(math.radians((60, 300, 180)[k]))  # FF, MF, TH
         assert tip.pos[2] - tip.size[1] - tip.size[0] == pytest.approx(-0.084)  # capsule ends 84 mm down
         for j, (lo, hi) in enumerate(claw.JOINT_RANGES):
             joint = m.joint(f"f{k}_j{j}")
@@ -148,7 +149,7 @@ def test_claw_kinematics_actuators_and_limits(fixed_envs):
     assert finger and all(m.geom_conaffinity[i] == 1 for i in finger)
     assert all(m.geom_bodyid[i] == valve_body for i in range(m.ngeom)
                if m.geom_conaffinity[i] and not m.geom_contype[i])
-    assert m.body_mass[valve_body] == pytest.approx(0.091 * 0.091 * 0.027 * 1000, rel=1e-3)  # T0, density 1000
+    assert m.body_mass[valve_body] == pytest.approx(0.091 * 0.091 * 0.027 * 1000, rel=1e-3)  # density 1000
 
 
 def _valve_extent(env) -> np.ndarray:
@@ -314,7 +315,8 @@ def test_lever_knob_hull_fills_its_top_layer():
     depth = {}
     for name, env in (("exact", exact), ("hull", hull)):
         start = np.array([*beside_lever, claw.valve_top(1) + 0.05])
-        depth[name] = mujoco.mj_ray(env.model, env.data, start, np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
+        down = np.array([0.0, 0.0, -1.0])
+        depth[name] = mujoco.mj_ray(env.model, env.data, start, down, None, 1, -1, geomid)
     assert depth["hull"] == pytest.approx(0.05, abs=1e-3)  # hits the top face
     assert depth["exact"] == pytest.approx(0.05 + 0.027, abs=1e-3)  # passes the lever layer, hits the knob
 
@@ -484,7 +486,8 @@ def test_untouched_valve_stays_still(fixed_envs, start):
 
 def _min_finger_valve_distance(env) -> float:
     m, d = env.model, env.data
-    valve_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == m.body("valve").id and m.geom_conaffinity[g]]
+    valve = m.body("valve").id
+    valve_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == valve and m.geom_conaffinity[g]]
     fingers = [g for g in range(m.ngeom) if m.geom_contype[g] and g not in valve_geoms]
     return min(mujoco.mj_geomDistance(m, d, f, v, 0.05, None) for f in fingers for v in valve_geoms)
 
