@@ -10,13 +10,16 @@ and ``torch.compile(fullgraph=True)`` traces through the ops.
     y, s = wkv6(r, k, v, w, u, state=None)   # as wkv5, but w: (B,T,H,N)
 
 ``w`` is the raw decay parameter: each step multiplies the state by ``exp(-exp(w))``.
-float16 and bfloat16 inputs are computed in float32 and the results cast back.
+float16 and bfloat16 inputs are computed in float32 and the results cast back. Under CPU autocast the
+inputs may be of mixed dtypes (bf16 projections, float32 parameters): the ops' autocast rule
+(``drwkv.mixed_precision``) runs them in float32 and returns float32.
 """
 from __future__ import annotations
 
 import torch
 
 from drwkv import _extension  # noqa: F401  (loads the C++ library, which defines torch.ops.drwkv)
+from drwkv.mixed_precision import autocast_enabled
 from drwkv.reference import wkv4_initial_state
 
 __all__ = ["wkv4", "wkv5", "wkv6", "wkv4_initial_state"]
@@ -29,7 +32,10 @@ _UPCAST_DTYPES = (torch.float16, torch.bfloat16)
 # Argument checks, shared by the three ops
 # ----------------------------------------------------------------------------------------------------
 def _check_tensors(op: str, named: dict) -> torch.dtype:
-    """Every argument is a CPU floating tensor of one dtype; returns that dtype."""
+    """Every argument is a CPU floating tensor of one dtype; returns that dtype. Under autocast, float32,
+    float16 and bfloat16 may be mixed (the autocast rule casts them all to float32, which is returned)."""
+    mixed = autocast_enabled() and not all(t.dtype == torch.float64 for t in named.values()
+                                           if isinstance(t, torch.Tensor))
     dtype = None
     for name, t in named.items():
         if not isinstance(t, torch.Tensor):
@@ -42,7 +48,9 @@ def _check_tensors(op: str, named: dict) -> torch.dtype:
             raise TypeError(
                 f"{op}: {name} must be float32, float64, float16 or bfloat16, got {t.dtype}"
             )
-        if dtype is None:
+        if mixed and t.dtype != torch.float64:
+            dtype = torch.float32
+        elif dtype is None:
             dtype = t.dtype
         elif t.dtype != dtype:
             first = next(iter(named))
@@ -148,7 +156,7 @@ def _check_matrix_op(op, r, k, v, w, u, state, w_per_token):
         _check_shape(op, "w", w, (H, N), "(H,N)")
     _check_shape(op, "u", u, (H, N), "(H,N)")
     if state is None:
-        state = r.new_zeros(B, H, N, N)
+        state = r.new_zeros(B, H, N, N, dtype=dtype)
     else:
         _check_shape(op, "state", state, (B, H, N, N), "(B,H,N,N)")
     return dtype, state

@@ -12,6 +12,7 @@ from __future__ import annotations
 import torch
 
 from drwkv import _extension  # noqa: F401  (loads the C++ library, which defines torch.ops.drwkv)
+from drwkv.mixed_precision import autocast_enabled
 
 __all__ = ["token_mix", "token_shift"]
 
@@ -62,7 +63,8 @@ def token_mix(x: torch.Tensor, prev: torch.Tensor | None, mix: torch.Tensor,
         prev = x.new_zeros(B, C)
     if mix.dim() != 2:
         mix = mix.reshape(-1, C)
-    if x.dtype in _KERNEL_DTYPES and x.device.type == "cpu":
+    if x.device.type == "cpu" and (x.dtype in _KERNEL_DTYPES or autocast_enabled()):
+        # Under autocast the op's rule casts every input to float32 (drwkv.mixed_precision).
         return _forward(x, prev, mix, lora)
     # Other dtypes and devices: the same function from plain torch ops (slower, autograd's backward).
     s = token_shift(x, prev)
