@@ -57,8 +57,10 @@ def test_per_task_fifo_replays_evenly_over_tasks():
     buffer.offer(0, np.arange(3), np.zeros(3, int), rng)
     buffer.offer(1, np.arange(100), np.zeros(100, int), rng)
     assert len(buffer.per_task[1]) == 5 and [e[1] for e in buffer.per_task[1]] == [95, 96, 97, 98, 99]
-    draws = Counter(e[0] for e in buffer.sample(4000, rng))
-    assert abs(draws[0] - draws[1]) < 300  # even over tasks despite 3 vs 5 entries
+    # n // k from each of the k tasks (the published code), without replacement within a task
+    drawn = buffer.sample(5, rng)
+    assert Counter(e[0] for e in drawn) == {0: 2, 1: 2} and len(set(drawn)) == 4
+    assert Counter(e[0] for e in buffer.sample(4000, rng)) == {0: 3, 1: 5}  # a task has only so many
 
 
 def test_reservoir_keeps_a_uniform_sample():
@@ -116,8 +118,8 @@ def test_replay_batches_mix_in_earlier_tasks(task_files, tmp_path):
     run = LifelongRun(tiny(task_files, tmp_path / "x", replay_policy="per-task-fifo", replay_fraction=0.5))
     run.next_batch(0)
     assert len(run.buffer) == 6
-    batch = run.next_batch(1)  # 3 fresh from task 1, 3 replayed from tasks seen (0 and 1)
-    assert batch.states.shape[0] == 6 and run.buffer.tasks() == [0, 1]
+    batch = run.next_batch(1)  # 3 fresh from task 1, 3 // 2 replayed from each task seen (0 and 1)
+    assert batch.states.shape[0] == 5 and run.buffer.tasks() == [0, 1]
 
 
 @pytest.mark.parametrize("strategy", ["finetune", "multitask", "ewc"])

@@ -73,9 +73,11 @@ def test_stepping_an_episode_equals_the_parallel_forward(kind):
     torch.testing.assert_close(stepped, parallel, rtol=0, atol=1e-11)
 
 
-def test_dt_window_step_equals_the_parallel_forward_on_the_last_k_steps():
+@pytest.mark.parametrize("kind", KINDS)
+def test_window_step_equals_the_parallel_forward_on_the_last_k_steps(kind):
+    """DT's evaluation, and DRWKV's --eval-mode window: every action re-runs the last K steps from scratch."""
     K = 4
-    model = small_model("dt")
+    model = small_model(kind)
     states, actions, rtg, timesteps = episode(batch=2, steps=11)
     stepped, state = step_through(model, states, actions, rtg, timesteps, window=K)
     for t in range(11):
@@ -295,8 +297,8 @@ def test_bad_inputs_get_clear_errors():
         make_model("gpt", STATE_DIM, ACT_DIM)
     with pytest.raises(ValueError, match="divisible by head_size"):
         make_model("drwkv5", STATE_DIM, ACT_DIM, embed_dim=48, head_size=32)
-    with pytest.raises(ValueError, match="window applies to 'dt' only"):
-        model.initial_state(1, window=4)
+    with pytest.raises(ValueError, match="window must be at least 1 step"):
+        model.initial_state(1, window=0)
     state = model.initial_state(2)
     with pytest.raises(RuntimeError, match="call step first"):
         model.push_action(state, actions[:, 0])

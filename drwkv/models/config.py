@@ -20,7 +20,10 @@ class ModelConfig:
     act_dim: int
     embed_dim: int = 128
     n_layers: int = 3
-    dropout: float = 0.1  # embedding, residual and (DT) attention dropout, as in CORL
+    dropout: float = 0.1  # embedding dropout, and DT's attention and residual dropout, as in CORL
+    # Dropout on the RWKV blocks' residual branches; None = ``dropout`` (CORL's 0.1). The published
+    # Decision-RWKV code and RWKV-LM use none (the paper preset sets 0). DT's blocks use ``dropout``.
+    rwkv_dropout: float | None = None
     max_ep_len: int = 1000  # rows of the timestep embedding; later timesteps use the last row
     context_len: int = 20  # K, the number of steps a training sample holds (DT's default window)
     max_action: float = 1.0  # the tanh head's output is scaled by this
@@ -28,7 +31,10 @@ class ModelConfig:
     n_heads: int = 1
     # Decision-RWKV
     head_size: int = 64  # v5/v6: channels per WKV head, H = embed_dim // head_size
-    ffn_dim: int | None = None  # channel-mix hidden size; None = 4C (v4) or 3.5C rounded to 32 (v5, v6)
+    ffn_dim: int | None = None  # channel-mix hidden size; None = ffn_ratio * C
+    # Channel-mix hidden size as a multiple of C; None = 4 (v4) or RWKV-LM's 3.5 rounded down to 32
+    # (v5, v6). The published Decision-RWKV code used 4 for every version (the paper preset).
+    ffn_ratio: float | None = None
     mix_lora_rank: int = 32  # v6: rank of the data-dependent token shift
     decay_lora_rank: int = 64  # v6: rank of the data-dependent decay
     wkv_impl: str = "ops"  # "ops" (C++ kernels) or "reference" (per-token PyTorch loops, slow)
@@ -40,8 +46,14 @@ class ModelConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        for name in ("dropout", "rwkv_dropout"):
+            value = getattr(self, name)
+            if value is not None and not 0.0 <= value < 1.0:
+                raise ValueError(f"{name} must be in [0, 1), got {value}")
+        if self.ffn_ratio is not None and not self.ffn_ratio > 0:
+            raise ValueError(f"ffn_ratio must be > 0, got {self.ffn_ratio}")
+        if self.ffn_dim is not None and (not isinstance(self.ffn_dim, int) or self.ffn_dim < 1):
+            raise ValueError(f"ffn_dim must be a positive int, got {self.ffn_dim!r}")
         if self.wkv_impl not in WKV_IMPLS:
             raise ValueError(f"wkv_impl must be one of {WKV_IMPLS}, got {self.wkv_impl!r}")
         if self.kind == "dt" and self.embed_dim % self.n_heads:
@@ -56,9 +68,16 @@ class ModelConfig:
         return self.embed_dim // self.head_size
 
     @property
+    def rwkv_residual_dropout(self) -> float:
+        """The residual-branch dropout of an RWKV block."""
+        return self.dropout if self.rwkv_dropout is None else self.rwkv_dropout
+
+    @property
     def channel_mix_dim(self) -> int:
         if self.ffn_dim is not None:
             return self.ffn_dim
+        if self.ffn_ratio is not None:
+            return max(1, int(self.embed_dim * self.ffn_ratio))
         if self.kind == "drwkv4":
             return 4 * self.embed_dim
         return max(32, int(self.embed_dim * 3.5) // 32 * 32)  # RWKV-LM v5/v6: 3.5C rounded down to 32

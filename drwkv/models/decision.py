@@ -29,7 +29,7 @@ from torch import nn
 from drwkv.models.config import ModelConfig
 from drwkv.models.embedding import ActionHead, TrajectoryEmbedding
 from drwkv.models.rwkv import RWKVBackbone, StackedLinear
-from drwkv.models.transformer import TransformerBackbone
+from drwkv.models.transformer import CausalSelfAttention, TransformerBackbone
 
 CHECKPOINT_FORMAT = "drwkv.models/1"
 
@@ -73,6 +73,25 @@ class DecisionModel(nn.Module):
     # Parallel forward (training, and recomputing a history)
     # ------------------------------------------------------------------------------------------------
     def forward(self, states, actions, returns_to_go, timesteps, padding_mask=None):
+        tokens = self._tokens(states, actions, returns_to_go, timesteps, padding_mask)
+        return self.head(self.backbone(tokens, outputs=slice(1, None, 3)))  # actions are read at s_t tokens
+
+    def forward_from(self, state, states, actions, returns_to_go, timesteps, padding_mask=None):
+        """The parallel forward of a Decision-RWKV model started from a recurrent ``state`` (per-layer
+        states as this method returns them, or None for the zero state) instead of the zero state:
+        truncated backpropagation through time over consecutive segments of an episode. Returns
+        (actions (B, K, act_dim), the state after the segment's last token)."""
+        if self.config.kind == "dt":
+            raise ValueError("forward_from: 'dt' has no recurrent state to carry across segments")
+        tokens = self._tokens(states, actions, returns_to_go, timesteps, padding_mask)
+        out, state = self.backbone.run(tokens, state, outputs=slice(1, None, 3))
+        return self.head(out), state
+
+    def carried_state(self, state, reset: torch.Tensor):
+        """``state`` (from ``forward_from``) detached, with the rows where ``reset`` (B,) is True zeroed."""
+        return self.backbone.carried(state, reset)
+
+    def _tokens(self, states, actions, returns_to_go, timesteps, padding_mask):
         states, actions, returns_to_go, timesteps = self._check_sequence(
             states, actions, returns_to_go, timesteps
         )
@@ -82,15 +101,15 @@ class DecisionModel(nn.Module):
             actions = torch.where(mask[..., None], actions, 0.0)
             returns_to_go = torch.where(mask[..., None], returns_to_go, 0.0)
             timesteps = torch.where(mask, timesteps, 0)
-        tokens = self.embedding(states, actions, returns_to_go, timesteps)
-        return self.head(self.backbone(tokens, outputs=slice(1, None, 3)))  # actions are read at s_t tokens
+        return self.embedding(states, actions, returns_to_go, timesteps)
 
     # ------------------------------------------------------------------------------------------------
     # Recurrent inference
     # ------------------------------------------------------------------------------------------------
     def initial_state(self, batch_size: int, window: int | None = None) -> InferenceState:
-        """The empty history. ``window`` (dt only): keep the last ``window`` steps (e.g. the training
-        context K) and re-run the transformer over them each step; None keeps a cache of everything."""
+        """The empty history. ``window``: keep the last ``window`` steps (e.g. the training context K) and
+        re-run the backbone over them from scratch each step; None keeps DT's cache of everything or
+        carries the RWKV state through the episode."""
         p = next(self.parameters())
         return InferenceState(self.backbone.initial_state(batch_size, p.dtype, p.device, window))
 
@@ -169,6 +188,27 @@ class DecisionModel(nn.Module):
         return mask
 
 
+# RWKV parameters that RWKV-LM trains without weight decay whatever their shape: the decays, the bonus,
+# the token-shift mixes and the low-rank factors of v6's data-dependent mixes and decay.
+RWKV_NO_DECAY = frozenset({"time_decay", "time_first", "mix", "mix_x", "mix_w1", "mix_w2", "decay_w1", "decay_w2"})
+WEIGHT_DECAY_SCOPES = ("matrices", "all")
+
+
+def weight_decay_groups(model: nn.Module, weight_decay: float, scope: str = "matrices") -> list[dict]:
+    """AdamW parameter groups. ``matrices``: decay the weight matrices only - not biases, norms, the
+    timestep embedding, nor RWKV's decay/bonus/mix/LoRA parameters (RWKV-LM's rule). ``all``: decay every
+    parameter, as CORL's DT does (``AdamW(model.parameters())``)."""
+    if scope not in WEIGHT_DECAY_SCOPES:
+        raise ValueError(f"weight decay scope must be one of {WEIGHT_DECAY_SCOPES}, got {scope!r}")
+    decay, no_decay = [], []
+    for name, param in model.named_parameters():
+        if not param.requires_grad:
+            continue
+        matrix = param.dim() >= 2 and "timestep" not in name and name.rsplit(".", 1)[-1] not in RWKV_NO_DECAY
+        (decay if scope == "all" or matrix else no_decay).append(param)
+    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+
+
 def _check_timesteps(timesteps):
     if timesteps.dtype not in (torch.int64, torch.int32):
         raise TypeError(f"timesteps must be an integer tensor (int64), got {timesteps.dtype}")
@@ -178,8 +218,13 @@ def _check_timesteps(timesteps):
 
 def _init_weights(module: nn.Module) -> None:
     """GPT-style init (CORL's DT) for every Linear/Embedding; RWKV's own parameters (decays, mixes,
-    LoRA factors) keep the layer-dependent values their constructors gave them."""
-    if isinstance(module, nn.Linear):
+    LoRA factors) keep the layer-dependent values their constructors gave them. DT's fused q/k/v map is
+    Xavier-uniform, as CORL's nn.MultiheadAttention initialises its in_proj (``apply`` visits the
+    attention after its Linear children, so this overrides their GPT init)."""
+    if isinstance(module, CausalSelfAttention):
+        nn.init.xavier_uniform_(module.qkv.weight)
+        nn.init.zeros_(module.qkv.bias)
+    elif isinstance(module, nn.Linear):
         nn.init.normal_(module.weight, std=0.02)
         if module.bias is not None:
             nn.init.zeros_(module.bias)

@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from drwkv import ops, reference
+from drwkv.models.window import TokenWindow, window_step
 from drwkv.token_mix import token_mix, token_shift
 
 
@@ -88,10 +89,12 @@ def wkv_function(version: int, impl: str):
 # Channel mix (v4, v5 and v6 compute the same function; v4 uses hidden 4C, v5/v6 3.5C)
 # ----------------------------------------------------------------------------------------------------
 class ChannelMix(nn.Module):
-    def __init__(self, embed_dim: int, hidden: int, layer: int, n_layers: int):
+    def __init__(self, embed_dim: int, hidden: int, layer: int, n_layers: int, cubed: bool = False):
+        """``cubed``: RWKV-LM x060 (v6) ramps the mixes with ratio_1_to_almost0 cubed as the exponent,
+        v4/v5 with the ratio itself."""
         super().__init__()
         _, ratio_1_to_almost0 = layer_ratios(layer, n_layers)
-        ramp = channel_ramp(embed_dim) ** ratio_1_to_almost0
+        ramp = channel_ramp(embed_dim) ** (ratio_1_to_almost0**3 if cubed else ratio_1_to_almost0)
         self.mix = nn.Parameter(torch.stack([ramp, ramp]).view(2, 1, embed_dim))  # for k, r
         self.key = nn.Linear(embed_dim, hidden, bias=False)
         self.value = nn.Linear(hidden, embed_dim, bias=False)
@@ -157,6 +160,8 @@ class MatrixTimeMix(nn.Module):
         self.rkvg = StackedLinear(4, C, C)
         # RWKV-LM divides the WKV output by 8 before a GroupNorm with eps 1e-5: the same as eps 64e-5.
         self.ln_x = nn.GroupNorm(self.n_heads, C, eps=64e-5)
+        # RWKV-LM's ln_x scale starts at ((1 + layer) / L)^0.7: small in the first layers, 1 in the last.
+        nn.init.constant_(self.ln_x.weight, ((1 + layer) / config.n_layers) ** 0.7)
         self.output = nn.Linear(C, C, bias=False)
         self.wkv = wkv_function(self.version, config.wkv_impl)
 
@@ -252,8 +257,8 @@ class RWKVBlock(nn.Module):
         self.ln1 = nn.LayerNorm(C)
         self.att = TIME_MIXES[config.kind](config, layer)
         self.ln2 = nn.LayerNorm(C)
-        self.ffn = ChannelMix(C, config.channel_mix_dim, layer, config.n_layers)
-        self.drop = nn.Dropout(config.dropout)
+        self.ffn = ChannelMix(C, config.channel_mix_dim, layer, config.n_layers, cubed=config.kind == "drwkv6")
+        self.drop = nn.Dropout(config.rwkv_residual_dropout)
 
     def forward(self, x, state, outputs: slice | None = None):
         """``outputs``: return only these positions (the state is the same either way)."""
@@ -273,14 +278,33 @@ class RWKVBackbone(nn.Module):
     def forward(self, x, outputs: slice | None = None):
         """Outputs at every token, or only at the positions ``outputs`` (e.g. the state tokens): the last
         block's channel mix then runs on those positions alone."""
+        return self.run(x, None, outputs)[0]
+
+    def run(self, x, state, outputs: slice | None = None):
+        """Feeds tokens x (B,T,C) from the per-layer ``state`` (None = zero state); returns (outputs, new
+        state). ``outputs`` as in ``forward``: the new state is the same either way."""
+        new_state = []
+        last = len(self.blocks) - 1
         for layer, block in enumerate(self.blocks):
-            x, _ = block(x, None, outputs if layer == len(self.blocks) - 1 else None)
-        return x
+            x, layer_state = block(x, None if state is None else state[layer], outputs if layer == last else None)
+            new_state.append(layer_state)
+        return x, new_state
+
+    def carried(self, state, reset: torch.Tensor):
+        """``state`` detached from its graph (truncated backpropagation through time), with the rows where
+        ``reset`` (B,) is True back at the initial state: those rows start a new episode."""
+        p = state[0][1]
+        fresh = self.initial_state(reset.shape[0], p.dtype, p.device)
+        return [tuple(torch.where(reset.view(-1, *[1] * (t.dim() - 1)), f, t.detach()) for t, f in zip(layer, new))
+                for layer, new in zip(state, fresh)]
 
     def initial_state(self, batch: int, dtype, device, window: int | None = None):
-        if window is not None:
-            raise ValueError("a Decision-RWKV state has a fixed size already; window applies to 'dt' only")
+        """The zero recurrent state, or with ``window`` a TokenWindow: each step then re-runs the last
+        ``window`` steps from the zero state (the published code's evaluation, matching training on
+        zero-state segments) instead of carrying the state through the episode."""
         c = self.config
+        if window is not None:
+            return TokenWindow(window, batch, c.embed_dim, dtype, device)
         C = c.embed_dim
         if c.kind == "drwkv4":
             wkv = lambda: ops.wkv4_initial_state(batch, C, dtype, device)  # noqa: E731
@@ -292,8 +316,6 @@ class RWKVBackbone(nn.Module):
 
     def step(self, x, state):
         """Feeds tokens x (B,T,C) from ``state`` (None = zero state); returns (outputs, new state)."""
-        new_state = []
-        for layer, block in enumerate(self.blocks):
-            x, layer_state = block(x, None if state is None else state[layer])
-            new_state.append(layer_state)
-        return x, new_state
+        if isinstance(state, TokenWindow):
+            return window_step(self, x, state)
+        return self.run(x, state)

@@ -15,6 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from drwkv.models.window import TokenWindow, window_step
+
 
 class KVCache:
     """Keys and values of every token seen so far, per layer, in buffers that grow by doubling (so
@@ -44,25 +46,6 @@ class KVCache:
 
     def numel(self) -> int:
         return sum(t.numel() for t in self.keys + self.values)
-
-
-class TokenWindow:
-    """The embedded tokens of the last ``steps`` steps up to the newest state token (3*steps - 1 tokens
-    once full: the window's own last action is not known when its action is predicted)."""
-
-    def __init__(self, steps: int, batch: int, embed_dim: int, dtype, device):
-        if steps < 1:
-            raise ValueError(f"window must be at least 1 step, got {steps}")
-        self.steps = steps
-        self.tokens = torch.zeros(batch, 0, embed_dim, dtype=dtype, device=device)
-
-    def append(self, new: torch.Tensor, keep: int) -> torch.Tensor:
-        tokens = torch.cat([self.tokens, new], dim=1)
-        self.tokens = tokens[:, max(0, tokens.shape[1] - keep) :]
-        return self.tokens
-
-    def numel(self) -> int:
-        return self.tokens.numel()
 
 
 class CausalSelfAttention(nn.Module):
@@ -142,8 +125,7 @@ class TransformerBackbone(nn.Module):
     def step(self, x, state):
         """Feeds the next tokens x (B,T,C); returns (their outputs (B,T,C), state)."""
         if isinstance(state, TokenWindow):
-            # The window ends at s_t: R_{t-K+1} .. s_t, the K-step window without its unknown a_t.
-            return self(state.append(x, keep=3 * state.steps - 1))[:, -x.shape[1] :], state
+            return window_step(self, x, state)
         for layer, block in enumerate(self.blocks):
             x = block.step(x, state, layer)
         state.length += x.shape[1]

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from drwkv.models.config import KINDS
+from drwkv.models.decision import WEIGHT_DECAY_SCOPES
 
 
 # Evaluation reset noise on the D'Claw fingers (drwkv_envs.dclaw's reset_noise_scale, which allows 0-0.5 rad):
@@ -27,6 +28,23 @@ def check_dclaw_eval_noise(value: float) -> None:
     """At config time, not at the first evaluation after training."""
     if not 0.0 <= value <= 0.5:
         raise ValueError(f"dclaw_eval_noise must be in [0, 0.5] radians, got {value}")
+
+
+LOSS_NORMALIZATIONS = ("real-steps", "all-slots")
+
+
+def check_recipe(config) -> None:
+    """The recipe fields TrainConfig and LifelongConfig share: one clear error per bad value."""
+    from drwkv.training.evaluation import resolve_eval_mode
+
+    if config.loss_normalization not in LOSS_NORMALIZATIONS:
+        raise ValueError(f"loss_normalization must be one of {LOSS_NORMALIZATIONS}, got {config.loss_normalization!r}")
+    if config.weight_decay_scope not in WEIGHT_DECAY_SCOPES:
+        raise ValueError(f"weight_decay_scope must be one of {WEIGHT_DECAY_SCOPES}, got {config.weight_decay_scope!r}")
+    resolve_eval_mode(config.kind, config.eval_mode)
+    if config.state_carry and config.kind == "dt":
+        raise ValueError("state_carry needs a recurrent model: 'dt' trains on independent K-step windows and has "
+                         "no state to carry across segments; use a drwkv kind")
 
 
 @dataclass
@@ -43,7 +61,9 @@ class TrainConfig:
     n_layers: int = 2
     n_heads: int = 1  # DT attention heads
     head_size: int = 32  # RWKV v5/v6 head size
-    dropout: float = 0.1
+    dropout: float = 0.1  # embedding dropout, and DT's attention and residual dropout (CORL)
+    rwkv_dropout: float | None = None  # the RWKV blocks' residual branches; None = dropout
+    ffn_ratio: float | None = None  # RWKV channel-mix hidden / C; None = 4 (v4), 3.5 (v5, v6; RWKV-LM)
     context_len: int = 20  # K: steps per training segment (3K tokens)
     max_ep_len: int = 1000  # rows of the timestep embedding
     # --- optimisation --------------------------------------------------------------------------------
@@ -51,9 +71,14 @@ class TrainConfig:
     batch_size: int = 64
     learning_rate: float = 8e-4
     weight_decay: float = 1e-4
+    weight_decay_scope: str = "matrices"  # "matrices" (RWKV-LM's rule, see weight_decay_groups) or "all" (CORL)
     betas: tuple[float, float] = (0.9, 0.999)
     warmup_steps: int = 100  # linear learning-rate warmup, then constant (CORL)
     grad_clip: float = 0.25
+    loss_normalization: str = "real-steps"  # the action MSE's mean: over "real-steps", or "all-slots" (CORL)
+    # Truncated BPTT (DRWKV only): each batch row walks its own episode in consecutive segments, starting
+    # each from the previous segment's detached final state (drwkv.training.segments.EpisodeLanes).
+    state_carry: bool = False
     reward_scale: float = 0.01  # return-to-go is multiplied by this before it enters the model
     normalize_states: bool = True  # by the dataset's mean and std (+1e-6)
     # --- evaluation ----------------------------------------------------------------------------------
@@ -61,6 +86,7 @@ class TrainConfig:
     eval_every: int = 250  # updates between evaluations (0: only at the end)
     eval_at: tuple[int, ...] = ()  # further updates after which to evaluate
     eval_episodes: int = 20
+    eval_mode: str | None = None  # "recurrent" or "window" (EVAL_MODES); None: window for dt, recurrent for drwkv
     eval_seed: int = 1_000_000  # evaluation episode i resets with eval_seed + i (disjoint from data seeds)
     dclaw_eval_noise: float = DCLAW_EVAL_NOISE  # radians of finger reset noise at D'Claw evaluation (0: none)
     # --- run -----------------------------------------------------------------------------------------
@@ -81,6 +107,7 @@ class TrainConfig:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         check_dclaw_eval_noise(self.dclaw_eval_noise)
+        check_recipe(self)
         if self.eval_every < 0 or self.warmup_steps < 0:
             raise ValueError("eval_every and warmup_steps must be >= 0")
         if self.learning_rate <= 0 or self.reward_scale <= 0:
@@ -103,27 +130,38 @@ class TrainConfig:
 
 
 # The settings a run passes on to drwkv.models.make_model (shared by TrainConfig and LifelongConfig).
-MODEL_FIELDS = ("embed_dim", "n_layers", "n_heads", "head_size", "dropout", "context_len", "max_ep_len")
+MODEL_FIELDS = ("embed_dim", "n_layers", "n_heads", "head_size", "dropout", "rwkv_dropout", "ffn_ratio",
+                "context_len", "max_ep_len")
 
 
 def model_kwargs(config) -> dict[str, Any]:
-    """Keyword arguments for ``drwkv.models.make_model`` from a run config."""
-    return {name: getattr(config, name) for name in MODEL_FIELDS}
+    """Keyword arguments for ``drwkv.models.make_model`` from a run config (fields it lacks keep the
+    model's defaults)."""
+    return {name: getattr(config, name) for name in MODEL_FIELDS if hasattr(config, name)}
 
 
 # Presets: named bundles of overrides. "quick" is the embedded default of `python -m drwkv.train`.
 PRESETS: dict[str, dict[str, Any]] = {
     "quick": {},
-    # CORL's Decision Transformer (its settings are listed in docs/training.md, "Presets").
-    "corl": dict(embed_dim=128, n_layers=3, n_heads=1, head_size=64, dropout=0.1, context_len=20, max_ep_len=1000,
-                 batch_size=4096, learning_rate=8e-4, weight_decay=1e-4, betas=(0.9, 0.999),
-                 warmup_steps=10_000, grad_clip=0.25, updates=100_000, eval_every=5_000,
-                 eval_episodes=100, reward_scale=0.001),
-    # The Decision-RWKV paper: CORL's recipe at 10k updates, batch 64, 12 layers, target 12000.
-    "paper": dict(embed_dim=128, n_layers=12, n_heads=1, head_size=64, dropout=0.1, context_len=20, max_ep_len=1000,
-                  batch_size=64, learning_rate=8e-4, weight_decay=1e-4, warmup_steps=1_000,
-                  grad_clip=0.25, updates=10_000, eval_every=1_000, eval_episodes=10,
-                  reward_scale=0.001, target_returns=(12_000.0,)),
+    # CORL's configs/offline/dt/hopper/medium_v2.yaml, field for field (the comment names CORL's field):
+    # attention/embedding/residual_dropout (DT's dropout), embedding_dim, num_layers, num_heads, seq_len,
+    # episode_len, max_action (1, our default), batch_size, learning_rate, betas, weight_decay (on every
+    # parameter: CORL's AdamW gets model.parameters()), clip_grad, warmup_steps, update_steps, eval_every,
+    # eval_episodes, eval_seed, train_seed, reward_scale, target_returns, env_name, and dt.py's loss (the
+    # mean over every slot, padding included). The docs' fidelity table lists what still differs.
+    "corl": dict(kind="dt", dataset="hopper-medium", dropout=0.1, embed_dim=128, n_layers=3,
+                 n_heads=1, head_size=64, context_len=20, max_ep_len=1000, batch_size=4096, learning_rate=8e-4,
+                 betas=(0.9, 0.999), weight_decay=1e-4, weight_decay_scope="all", grad_clip=0.25,
+                 warmup_steps=10_000, updates=100_000, eval_every=5_000, eval_episodes=100, eval_seed=42, seed=10,
+                 reward_scale=0.001, target_returns=(3_600.0, 1_800.0), loss_normalization="all-slots"),
+    # The published Decision-RWKV code's D4RL recipe: CORL's DT script at 10k updates, batch 64, 12 layers,
+    # target 12000 for every environment, lr 1e-4, no residual dropout in the RWKV blocks, a 4C channel
+    # mix for every version, CORL's loss and optimiser, and evaluation by re-running the last 20 steps.
+    "paper": dict(embed_dim=128, n_layers=12, n_heads=1, head_size=64, dropout=0.1, rwkv_dropout=0.0,
+                  ffn_ratio=4.0, context_len=20, max_ep_len=1000, batch_size=64, learning_rate=1e-4,
+                  weight_decay=1e-4, weight_decay_scope="all", warmup_steps=1_000, grad_clip=0.25,
+                  loss_normalization="all-slots", updates=10_000, eval_every=1_000, eval_episodes=10,
+                  eval_mode="window", reward_scale=0.001, target_returns=(12_000.0,)),
 }
 
 # CORL's evaluation targets for the D4RL locomotion tasks (used when a locomotion dataset is chosen

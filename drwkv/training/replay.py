@@ -8,7 +8,8 @@ was first seen. Three policies:
   the buffer is merged with that task's data (every segment start of it, in random order) and the
   oldest entries are dropped first.
 - ``per-task-fifo`` (the published code): every update's fresh segments go into a FIFO of ``capacity``
-  entries for the current task; replay draws evenly over the tasks seen so far.
+  entries for the current task; a replay of n segments draws n // k from each of the k tasks seen so far
+  (the current one included), without replacement within a task.
 - ``reservoir``: one buffer of ``capacity`` entries filled by reservoir sampling from every fresh
   segment, so it holds a uniform sample of everything trained on.
 """
@@ -75,11 +76,11 @@ class ReplayBuffer:
             return []
         if self.policy == "per-task-fifo":
             tasks = self.tasks()
-            chosen = rng.integers(0, len(tasks), size=n)  # evenly over the tasks seen
             out = []
-            for t in chosen:
-                queue = self.per_task[tasks[int(t)]]
-                out.append(queue[int(rng.integers(0, len(queue)))])
+            for t in tasks:  # n // k from each task seen (the published code), so up to k - 1 fewer than n
+                queue = self.per_task[t]
+                for i in rng.choice(len(queue), size=min(n // len(tasks), len(queue)), replace=False):
+                    out.append(queue[int(i)])
             return out
         picks = rng.integers(0, len(self.entries), size=n)
         return [self.entries[int(i)] for i in picks]

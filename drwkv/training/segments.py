@@ -120,3 +120,48 @@ class SegmentSampler:
             timesteps=torch.from_numpy(np.where(real, self.timesteps[index], 0)),
             padding_mask=torch.from_numpy(real),
         )
+
+
+class EpisodeLanes:
+    """State-carry sampling for truncated backpropagation through time over whole episodes.
+
+    Each of ``batch_size`` lanes (batch rows) walks one episode in consecutive K-step segments; the
+    trainer carries each row's detached final state into that row's next segment. A lane that finishes
+    its episode starts a new one at step 0 from the zero state. New episodes are drawn uniformly: a lane
+    spends ceil(L/K) updates on an episode of L steps, so over a run every step is trained on about
+    equally often - the same proportion to episode length as the random-segment sampler. The lanes start
+    in that long-run (stationary) regime: the first episode of each lane is drawn in proportion to its
+    length and entered at a uniformly chosen segment boundary (from the zero state), so the lanes are out
+    of phase and a batch mixes early and late steps from the first update on.
+
+    The lanes draw from the generator the caller passes (the trainer's, saved with its checkpoints) and
+    their positions are part of the checkpoint (``state_dict``), so a resumed run continues bit-exactly.
+    """
+
+    def __init__(self, sampler: SegmentSampler, batch_size: int, rng: np.random.Generator):
+        self.sampler = sampler
+        K = sampler.context_len
+        self.episodes = rng.choice(len(sampler.episode_lengths), size=batch_size, p=sampler.episode_probs)
+        segments = -(-sampler.episode_lengths[self.episodes] // K)  # ceil(L / K)
+        self.offsets = rng.integers(0, segments) * K
+
+    def next(self, rng: np.random.Generator) -> tuple[Batch, np.ndarray]:
+        """The lanes' current segments, and which of them end their episode (bool (B,)): those rows
+        start their next segment from the zero state. Advances the lanes."""
+        batch = self.sampler.segments(self.episodes, self.offsets)
+        self.offsets = self.offsets + self.sampler.context_len
+        ended = self.offsets >= self.sampler.episode_lengths[self.episodes]
+        if ended.any():
+            self.episodes[ended] = rng.integers(0, len(self.sampler.episode_lengths), size=int(ended.sum()))
+            self.offsets[ended] = 0
+        return batch, ended
+
+    def state_dict(self) -> dict:
+        return {"episodes": self.episodes.tolist(), "offsets": self.offsets.tolist()}
+
+    def load_state_dict(self, state: dict) -> None:
+        episodes, offsets = np.asarray(state["episodes"], np.int64), np.asarray(state["offsets"], np.int64)
+        if episodes.shape != self.episodes.shape or (episodes >= len(self.sampler.episode_lengths)).any():
+            raise ValueError(f"episode lanes: the saved lanes ({episodes.shape[0]} rows) do not fit this sampler "
+                             f"({self.episodes.shape[0]} rows, {len(self.sampler.episode_lengths)} episodes)")
+        self.episodes, self.offsets = episodes, offsets
