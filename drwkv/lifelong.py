@@ -20,18 +20,17 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from drwkv.models import make_model
 from drwkv.models.config import KINDS
-from drwkv.training.config import DCLAW_EVAL_NOISE, check_dclaw_eval_noise, config_from_args, model_kwargs
-from drwkv.training.datasets import open_dataset
+from drwkv.training.assembly import assemble_run
+from drwkv.training.config import DCLAW_EVAL_NOISE, check_dclaw_eval_noise, config_from_args
 from drwkv.training.evaluation import eval_env_kwargs, evaluate
 from drwkv.training.ewc import EWC
 from drwkv.training.lifelong_metrics import j_lrl, transfer_metrics
 from drwkv.training.replay import POLICIES, ReplayBuffer
-from drwkv.training.segments import Batch, SegmentSampler, StateNormalizer
-from drwkv.training.trainer import CHECKPOINT_NAME, Trainer, write_json
+from drwkv.training.run_dir import check_resumable, write_json
+from drwkv.training.segments import Batch
+from drwkv.training.trainer import CHECKPOINT_NAME
 
 STRATEGIES = ("replay", "finetune", "multitask", "ewc")
 NORMALIZATIONS = ("global", "per-task")
@@ -119,28 +118,13 @@ PRESETS = {"default": {}, "smoke": dict(tasks=(0, 1, 2), updates_per_task=50, ev
 class LifelongRun:
     def __init__(self, config: LifelongConfig):
         self.config = c = config
-        if c.num_threads:
-            torch.set_num_threads(c.num_threads)
-        self.datasets = [open_dataset(name, c.cache_dir, c.dataset_episodes) for name in c.dataset_names()]
-        dims = {(d.obs_dim, d.act_dim) for d in self.datasets}
-        if len(dims) != 1:
-            raise ValueError(f"the tasks' datasets disagree on (observation, action) sizes: {sorted(dims)}")
-        if c.normalization == "global":
-            shared = StateNormalizer.fit(np.concatenate([d.observations for d in self.datasets]))
-            self.normalizers = [shared] * len(self.datasets)
-        else:
-            self.normalizers = [StateNormalizer.fit(d.observations) for d in self.datasets]
-        self.samplers = [SegmentSampler(d, c.context_len, c.reward_scale, n, max_timestep=c.max_ep_len - 1)
-                         for d, n in zip(self.datasets, self.normalizers)]
+        parts = assemble_run(c, c.dataset_names(), c.normalization)
+        self.datasets, self.normalizers, self.samplers = parts.datasets, parts.normalizers, parts.samplers
+        self.trainer = parts.trainer
         # The return each task is conditioned on at evaluation: its dataset's best episode.
         self.targets = [float(d.episode_returns.max()) for d in self.datasets]
         self.env_ids = [d.metadata.env_id for d in self.datasets]
-        obs_dim, act_dim = dims.pop()
-        torch.manual_seed(c.seed)
-        model = make_model(c.kind, obs_dim, act_dim, **model_kwargs(c))
-        self.trainer = Trainer(model, self.samplers[0], batch_size=c.batch_size, learning_rate=c.learning_rate,
-                               weight_decay=c.weight_decay, betas=c.betas, warmup_steps=c.warmup_steps,
-                               grad_clip=c.grad_clip, seed=c.seed)
+        model = self.trainer.model
         self.buffer = ReplayBuffer(c.replay_policy, c.replay_capacity)
         self.ewc = EWC(model, c.ewc_strength) if c.strategy == "ewc" else None
         n = len(c.tasks)
@@ -195,13 +179,7 @@ class LifelongRun:
 
     def load(self, out: Path) -> None:
         extra = self.trainer.load_checkpoint(out / CHECKPOINT_NAME)
-        saved = {k: v for k, v in extra["config"].items() if k not in ("progress", "num_threads", "out",
-                                                                         "cache_dir")}
-        current = {k: v for k, v in asdict(self.config).items() if k in saved}
-        if saved != current:
-            changed = sorted(k for k in saved if saved[k] != current[k])
-            raise ValueError(f"run directory {out} holds a lifelong run with other settings ({changed}); "
-                             "choose another --out or delete it")
+        check_resumable(out, extra["config"], asdict(self.config), "lifelong run")
         self.stages_done = int(extra["stages_done"])
         self.returns, self.success = extra["returns"], extra["success"]
         self.eval_seconds = float(extra.get("eval_seconds", 0.0))

@@ -14,23 +14,16 @@ import json
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
-import torch
 
 from drwkv.datasets import TrajectoryDataset
-from drwkv.models import make_model
-from drwkv.training.config import CORL_TARGET_RETURNS, TrainConfig, config_from_args, model_kwargs
-from drwkv.training.datasets import open_dataset
+from drwkv.training.assembly import assemble_run
+from drwkv.training.config import CORL_TARGET_RETURNS, TrainConfig, config_from_args
 from drwkv.training.evaluation import EvalResult, eval_env_kwargs, evaluate
-from drwkv.training.segments import SegmentSampler, StateNormalizer
-from drwkv.training.trainer import (CHECKPOINT_NAME, CsvLog, Trainer, finite_or_none, plot_curves,
-                                    write_json)
-
-# Settings that may differ between the session that started a run and one that resumes it.
-_RESUMABLE_DIFFERENCES = {"progress", "tensorboard", "num_threads", "cache_dir", "out"}
+from drwkv.training.run_dir import CsvLog, check_resumable, finite_or_none, plot_curves, write_json
+from drwkv.training.segments import StateNormalizer
+from drwkv.training.trainer import CHECKPOINT_NAME, Trainer
 
 
 @dataclass
@@ -44,26 +37,6 @@ class Run:
     trainer: Trainer
 
 
-def _check_env_matches(dataset: TrajectoryDataset) -> None:
-    import drwkv  # noqa: F401  (registers the D'Claw environments)
-
-    env_id = dataset.metadata.env_id
-    if env_id not in gym.registry:
-        raise ValueError(f"dataset {dataset.metadata.name!r} names environment {env_id!r}, which is not registered")
-    spec = gym.spec(env_id)
-    env = gym.make(spec)
-    try:
-        obs_shape, act_shape = env.observation_space.shape, env.action_space.shape
-    finally:
-        env.close()
-    if obs_shape != (dataset.obs_dim,) or act_shape != (dataset.act_dim,):
-        raise ValueError(
-            f"dataset {dataset.metadata.name!r} has observations of {dataset.obs_dim} and actions of "
-            f"{dataset.act_dim} numbers, but {env_id} has observation shape {obs_shape} and action shape "
-            f"{act_shape}: the dataset does not belong to this environment"
-        )
-
-
 def default_targets(config: TrainConfig, dataset: TrajectoryDataset) -> tuple[float, ...]:
     """Explicit targets, else CORL's for the D4RL locomotion tasks, else the dataset's best return."""
     if config.target_returns:
@@ -75,34 +48,9 @@ def default_targets(config: TrainConfig, dataset: TrajectoryDataset) -> tuple[fl
 
 
 def prepare(config: TrainConfig) -> Run:
-    if config.num_threads:
-        torch.set_num_threads(config.num_threads)
-    dataset = open_dataset(config.dataset, cache_dir=config.cache_dir, episodes=config.dataset_episodes)
-    _check_env_matches(dataset)
-    normalizer = StateNormalizer.fit(dataset.observations, enabled=config.normalize_states)
-    sampler = SegmentSampler(dataset, config.context_len, config.reward_scale, normalizer,
-                             max_timestep=config.max_ep_len - 1)
-    torch.manual_seed(config.seed)
-    model = make_model(config.kind, dataset.obs_dim, dataset.act_dim, **model_kwargs(config))
-    trainer = Trainer(model, sampler, batch_size=config.batch_size, learning_rate=config.learning_rate,
-                      weight_decay=config.weight_decay, betas=config.betas, warmup_steps=config.warmup_steps,
-                      grad_clip=config.grad_clip, seed=config.seed)
-    return Run(config, dataset, normalizer, default_targets(config, dataset), trainer)
-
-
-def _check_resumable(out: Path, config: TrainConfig) -> None:
-    saved_path = out / "config.json"
-    if not saved_path.exists():
-        return
-    saved = json.loads(saved_path.read_text())
-    current = json.loads(json.dumps(config.to_dict()))
-    changed = sorted(k for k in current if k not in _RESUMABLE_DIFFERENCES and saved.get(k) != current[k])
-    if changed and (out / CHECKPOINT_NAME).exists():
-        details = ", ".join(f"{k}: {saved.get(k)!r} -> {current[k]!r}" for k in changed)
-        raise ValueError(
-            f"run directory {out} holds a run with other settings ({details}); "
-            "choose another --out, or delete the directory to start over"
-        )
+    parts = assemble_run(config, [config.dataset], "global" if config.normalize_states else "none")
+    dataset = parts.datasets[0]
+    return Run(config, dataset, parts.normalizers[0], default_targets(config, dataset), parts.trainer)
 
 
 def _eval_row(step: int, result: EvalResult, dataset: TrajectoryDataset) -> dict:
@@ -118,7 +66,8 @@ def _eval_row(step: int, result: EvalResult, dataset: TrajectoryDataset) -> dict
 def run(config: TrainConfig) -> dict:
     """Trains (or resumes) the run described by ``config`` and returns its summary."""
     out = config.run_dir()
-    _check_resumable(out, config)
+    if (out / CHECKPOINT_NAME).exists() and (out / "config.json").exists():
+        check_resumable(out, json.loads((out / "config.json").read_text()), config.to_dict())
     run_ = prepare(config)
     trainer, dataset = run_.trainer, run_.dataset
     out.mkdir(parents=True, exist_ok=True)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from drwkv import data as data_cli
+from drwkv.datasets import cached
 from drwkv.datasets import (
     DatasetError,
     DatasetMetadata,
@@ -352,10 +353,10 @@ def test_locomotion_builds_are_cached_and_deterministic(tmp_path):
                                                     {"steps": 300, "policy": "hopper-medium-snapshot-3"}]})
     write_policy(policies, "hopper-medium-snapshot-1", random_actor(11, 3, seed=1), {})
     write_policy(policies, "hopper-medium-snapshot-3", random_actor(11, 3, seed=3), {})
-    medium = data_cli.locomotion_dataset("hopper", "medium", steps=120, cache=cache, policy_dir=policies)
+    medium = cached.locomotion_dataset("hopper", "medium", steps=120, cache=cache, policy_dir=policies)
     files = list((cache / "datasets").glob("hopper-medium-120steps-seed0-*.hdf5"))
     assert len(files) == 1
-    again = data_cli.locomotion_dataset("hopper", "medium", steps=120, cache=cache, policy_dir=policies)
+    again = cached.locomotion_dataset("hopper", "medium", steps=120, cache=cache, policy_dir=policies)
     np.testing.assert_array_equal(again.observations, medium.observations)
     rebuilt = build_locomotion("hopper", "medium", steps=120, policy_dir=policies)
     np.testing.assert_array_equal(rebuilt.actions, medium.actions)
@@ -398,7 +399,7 @@ def test_dclaw_build_from_a_policy_is_deterministic(tmp_path):
     write_policy(tmp_path, "dclaw-T0", random_actor(21, 9, seed=4),
                  {"evaluation": {"random": {"return_mean": -700.0}, "deterministic": {"return_mean": 900.0},
                                  "sampled": {"return_mean": 800.0}}})
-    first = data_cli.dclaw_dataset(0, episodes=3, cache=tmp_path / "cache", policy_dir=tmp_path, batch=2)
+    first = cached.dclaw_dataset(0, episodes=3, cache=tmp_path / "cache", policy_dir=tmp_path, batch=2)
     assert first.num_episodes == 3 and first.num_transitions == 120 and first.partial_tail_steps == 0
     np.testing.assert_array_equal(first.episode_lengths, [40, 40, 40])
     assert first.timeouts.sum() == 3 and not first.terminals.any()  # 40-step episodes end by time limit
@@ -406,7 +407,7 @@ def test_dclaw_build_from_a_policy_is_deterministic(tmp_path):
     assert first.metadata.env_id == "drwkv/DClawTurnFixed-T0-v1"
     assert (first.metadata.ref_min_score, first.metadata.ref_max_score) == (-700.0, 800.0)
     assert 0.0 <= first.metadata.extra["success_rate"] <= 1.0
-    rebuilt = data_cli.dclaw_dataset(0, episodes=3, cache=tmp_path / "other", policy_dir=tmp_path, batch=3)
+    rebuilt = cached.dclaw_dataset(0, episodes=3, cache=tmp_path / "other", policy_dir=tmp_path, batch=3)
     for key in ("observations", "actions", "rewards", "timeouts"):
         np.testing.assert_array_equal(getattr(rebuilt, key), getattr(first, key), err_msg=key)
     # Episodes differ from each other (per-episode seeds), so the data is not one episode repeated.
@@ -418,5 +419,5 @@ def test_dclaw_cli_builds_in_worker_processes(tmp_path):
     data_cli.main(["--policy-dir", str(tmp_path), "--cache-dir", str(tmp_path / "a"), "dclaw", "--valves", "0",
                    "--episodes", "2", "--workers", "2"])
     (built,) = (tmp_path / "a" / "datasets").glob("dclaw-T0-expert-2ep-seed0-*.hdf5")
-    in_process = data_cli.dclaw_dataset(0, episodes=2, cache=tmp_path / "b", policy_dir=tmp_path)
+    in_process = cached.dclaw_dataset(0, episodes=2, cache=tmp_path / "b", policy_dir=tmp_path)
     np.testing.assert_array_equal(read_d4rl(built).actions, in_process.actions)

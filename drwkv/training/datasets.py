@@ -6,6 +6,7 @@ from pathlib import Path
 
 from drwkv.datasets import TrajectoryDataset, read_d4rl, read_minari
 from drwkv.datasets.builders import LOCOMOTION_LEVELS
+from drwkv.datasets.cached import dclaw_dataset, locomotion_dataset
 from drwkv.datasets.registry import LOCOMOTION_IDS
 
 DCLAW_NAME = re.compile(r"^dclaw-T(\d)-expert$")
@@ -23,8 +24,6 @@ def open_dataset(name: str, cache_dir: str | None = None, episodes: int = 300,
     name such as ``dclaw-T0-expert`` (``episodes`` episodes) or ``hopper-medium``, loaded from the cache or
     built there from the committed policies. ``env_id`` names the environment of a file or folder that
     names none (or overrides the one it names)."""
-    from drwkv.data import dclaw_dataset, locomotion_dataset
-
     path = Path(name).expanduser()
     if path.is_file():
         return read_d4rl(path, env_id=env_id)

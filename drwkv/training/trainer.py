@@ -1,4 +1,4 @@
-"""The one trainer for every decision model kind: updates, checkpoints, logs, evaluations, plots.
+"""The one trainer for every decision model kind: updates, checkpoints and the training loop.
 
 A ``Trainer`` owns a model, its AdamW optimiser with linear warmup, a segment sampler and the random
 generators. ``update`` does one gradient step on a batch; ``train`` runs a loop of updates with
@@ -11,9 +11,6 @@ so a run interrupted and resumed gives the same weights as one that was not.
 """
 from __future__ import annotations
 
-import csv
-import json
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -126,8 +123,6 @@ class Trainer:
             self.rng.bit_generator.state = payload["numpy_rng"]
             torch.set_rng_state(payload["torch_rng"])
             self.state = TrainerState(step=int(payload["step"]), elapsed_s=float(payload["elapsed_s"]))
-        except CheckpointError:
-            raise
         except Exception as error:  # torch.load raises many types on a damaged file
             raise CheckpointError(
                 f"checkpoint {path} is corrupt or does not match this model ({type(error).__name__}: {error}); "
@@ -172,71 +167,3 @@ class Trainer:
                     on_checkpoint(step)
         finally:
             bar.close()
-
-
-# ----------------------------------------------------------------------------------------------------
-# Run-directory files: CSV logs that survive resumption, and plots
-# ----------------------------------------------------------------------------------------------------
-class CsvLog:
-    """Appends rows to a CSV; on resume, rows past the checkpoint's step are dropped (they will be redone)."""
-
-    def __init__(self, path: Path, fields: list[str], resume_step: int | None):
-        self.path, self.fields = Path(path), fields
-        rows = []
-        if resume_step is not None and self.path.exists():
-            with self.path.open() as f:
-                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= resume_step]
-        with self.path.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=fields)
-            writer.writeheader()
-            writer.writerows(rows)
-
-    def append(self, row: dict) -> None:
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, fieldnames=self.fields).writerow(row)
-
-    def rows(self) -> list[dict]:
-        with self.path.open() as f:
-            return list(csv.DictReader(f))
-
-
-def plot_curves(train_log: CsvLog, eval_log: CsvLog, path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    train_rows, eval_rows = train_log.rows(), eval_log.rows()
-    fig, (ax_loss, ax_eval) = plt.subplots(1, 2, figsize=(11, 4))
-    if train_rows:
-        ax_loss.plot([int(r["step"]) for r in train_rows], [float(r["loss"]) for r in train_rows])
-    ax_loss.set(xlabel="update", ylabel="action MSE", title="training loss", yscale="log")
-    ax_loss.grid(alpha=0.3)
-    for target in sorted({r["target_return"] for r in eval_rows}, key=float):
-        rows = [r for r in eval_rows if r["target_return"] == target]
-        steps = [int(r["step"]) for r in rows]
-        key = "normalized_score" if rows and rows[0]["normalized_score"] not in ("", "None") else "return_mean"
-        mean = np.array([float(r[key]) for r in rows])
-        std_key = "normalized_std" if key == "normalized_score" else "return_std"
-        std = np.array([float(r[std_key]) for r in rows])
-        ax_eval.plot(steps, mean, marker="o", label=f"target {float(target):g}")
-        ax_eval.fill_between(steps, mean - std, mean + std, alpha=0.2)
-        ax_eval.set_ylabel("normalised score" if key == "normalized_score" else "return")
-    ax_eval.set(xlabel="update", title="evaluation (mean ± std over episodes)")
-    ax_eval.grid(alpha=0.3)
-    if eval_rows:
-        ax_eval.legend()
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def finite_or_none(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)
-
-
-def write_json(path: Path, payload: dict) -> None:
-    tmp = Path(path).with_suffix(".tmp")
-    tmp.write_text(json.dumps(payload, indent=2))
-    tmp.replace(path)

@@ -25,7 +25,7 @@ datasets = [d for d in PAPER if any((d, k) in scores for k in KINDS)]
 
 def behaviour_score(name: str) -> float:
     """The dataset's own mean episode return, normalised: what imitating its behaviour policy scores."""
-    from drwkv.data import locomotion_dataset
+    from drwkv.datasets.cached import locomotion_dataset
 
     return locomotion_dataset(name.split("-")[0], "medium").summary()["normalized_return_mean"]
 

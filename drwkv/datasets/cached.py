@@ -1,0 +1,78 @@
+"""Named datasets, loaded from the cache or built into it: ``dclaw_dataset``, ``locomotion_dataset``.
+
+Builds are deterministic: same policy file + same seed + same size = the same arrays. Cached files are
+keyed by all three (the policy by a hash of its weights), so changing an expert rebuilds its data. The
+cache folder is ``cache`` > ``$DRWKV_CACHE`` > ``~/.cache/drwkv`` (``drwkv.datasets.cache``).
+"""
+from __future__ import annotations
+
+import hashlib
+import time
+from pathlib import Path
+
+from drwkv.datasets.builders import build_dclaw, build_locomotion, load_policy, medium_replay_snapshots
+from drwkv.datasets.cache import cache_dir
+from drwkv.datasets.d4rl import read_d4rl, write_d4rl
+from drwkv.datasets.trajectories import TrajectoryDataset
+
+# Part of every cached file name: bump when a builder's output (arrays or metadata) changes.
+BUILD_VERSION = 2
+DEFAULT_DCLAW_EPISODES = 100
+PAPER_DCLAW_EPISODES = 10_000
+DEFAULT_LOCOMOTION_STEPS = 100_000
+# D4RL's sizes: medium 1M steps, medium-expert 2M; medium-replay = what the medium run's buffer held.
+PAPER_LOCOMOTION_STEPS = {"medium": 1_000_000, "medium-expert": 2_000_000}
+
+
+def _cached(path: Path, build, force: bool, progress: bool) -> TrajectoryDataset:
+    if path.is_file() and not force:
+        return read_d4rl(path)
+    started = time.perf_counter()
+    dataset = build()
+    seconds = time.perf_counter() - started
+    dataset = dataset.with_metadata(extra={**dataset.metadata.extra, "build_seconds": round(seconds, 2)})
+    write_d4rl(dataset, path)
+    if progress:
+        print(f"built {dataset.metadata.name}: {dataset.num_transitions} transitions, "
+              f"{dataset.num_episodes} episodes in {seconds:.1f} s -> {path}", flush=True)
+    return dataset
+
+
+def dclaw_dataset_path(valve: int, episodes: int, seed: int, cache: Path, policy_dir: Path | None = None) -> Path:
+    fingerprint = load_policy(f"dclaw-T{valve}", policy_dir, f"the dclaw-T{valve}-expert dataset").fingerprint
+    name = f"dclaw-T{valve}-expert-{episodes}ep-seed{seed}-{fingerprint[:12]}-b{BUILD_VERSION}.hdf5"
+    return cache / "datasets" / name
+
+
+def dclaw_dataset(valve: int, episodes: int = DEFAULT_DCLAW_EPISODES, seed: int = 0,
+                  cache: str | Path | None = None, policy_dir: Path | None = None, force: bool = False,
+                  progress: bool = False, batch: int = 16) -> TrajectoryDataset:
+    """The ``dclaw-T{valve}-expert`` dataset: loaded from the cache, or built from the committed expert."""
+    path = dclaw_dataset_path(valve, episodes, seed, cache_dir(cache), policy_dir)
+    return _cached(path, lambda: build_dclaw(valve, episodes, seed, policy_dir, batch=batch, progress=progress),
+                   force, progress)
+
+
+def locomotion_steps(env: str, level: str, paper: bool, policy_dir: Path | None = None) -> int:
+    if not paper:
+        return DEFAULT_LOCOMOTION_STEPS * (2 if level == "medium-expert" else 1)
+    if level == "medium-replay":
+        return int(load_policy(f"{env}-medium", policy_dir).report["train_steps"])
+    return PAPER_LOCOMOTION_STEPS[level]
+
+
+def locomotion_dataset(env: str, level: str, steps: int | None = None, seed: int = 0,
+                       cache: str | Path | None = None, policy_dir: Path | None = None, force: bool = False,
+                       progress: bool = False, batch: int = 16) -> TrajectoryDataset:
+    """The ``{env}-{level}`` dataset: loaded from the cache, or built from the committed policies."""
+    steps = steps or locomotion_steps(env, level, paper=False, policy_dir=policy_dir)
+    names = {"medium": [f"{env}-medium"], "medium-expert": [f"{env}-medium", f"{env}-expert"],
+             "medium-replay": None}[level]
+    names = names or medium_replay_snapshots(env, policy_dir)
+    # Every policy the build uses goes into the key (medium-replay uses many snapshots).
+    fingerprint = hashlib.sha256("".join(load_policy(n, policy_dir, f"{env}-{level}").fingerprint
+                                         for n in names).encode()).hexdigest()[:12]
+    name = f"{env}-{level}-{steps}steps-seed{seed}-{fingerprint}-b{BUILD_VERSION}.hdf5"
+    path = cache_dir(cache) / "datasets" / name
+    return _cached(path, lambda: build_locomotion(env, level, steps, seed, policy_dir, batch=batch,
+                                                  progress=progress), force, progress)

@@ -1,0 +1,112 @@
+"""How a run is put together from its config, the same for single-task and lifelong training.
+
+``assemble_run`` sets the threads, opens the datasets (checking each belongs to its environment), fits
+the state normalisers, makes the segment samplers, seeds torch, builds the model and its trainer. The
+single-task run is the one-dataset case; lifelong learning passes one dataset per task.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, Sequence
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from drwkv.datasets import TrajectoryDataset
+from drwkv.models import make_model
+from drwkv.training.config import model_kwargs
+from drwkv.training.datasets import open_dataset
+from drwkv.training.segments import SegmentSampler, StateNormalizer
+from drwkv.training.trainer import Trainer
+
+# "global": one normaliser fitted on all datasets together; "per-task": one per dataset; "none": identity.
+NORMALIZATIONS = ("global", "per-task", "none")
+
+
+class RunSettings(Protocol):
+    """The settings ``assemble_run`` reads; ``TrainConfig`` and ``LifelongConfig`` both have them."""
+
+    cache_dir: str | None
+    dataset_episodes: int
+    num_threads: int
+    kind: str
+    context_len: int
+    max_ep_len: int
+    reward_scale: float
+    batch_size: int
+    learning_rate: float
+    weight_decay: float
+    betas: tuple[float, float]
+    warmup_steps: int
+    grad_clip: float
+    seed: int
+
+
+@dataclass
+class AssembledRun:
+    """The parts of a run, one dataset / normaliser / sampler per task (a single-task run has one)."""
+
+    datasets: list[TrajectoryDataset]
+    normalizers: list[StateNormalizer]
+    samplers: list[SegmentSampler]
+    trainer: Trainer
+
+
+def check_env_matches(dataset: TrajectoryDataset) -> None:
+    """The dataset's environment is registered and has the dataset's observation and action sizes."""
+    import drwkv  # noqa: F401  (registers the D'Claw environments)
+
+    env_id = dataset.metadata.env_id
+    if env_id not in gym.registry:
+        raise ValueError(
+            f"dataset {dataset.metadata.name!r} names environment {env_id!r}, which is not registered"
+        )
+    env = gym.make(gym.spec(env_id))
+    try:
+        obs_shape, act_shape = env.observation_space.shape, env.action_space.shape
+    finally:
+        env.close()
+    if obs_shape != (dataset.obs_dim,) or act_shape != (dataset.act_dim,):
+        raise ValueError(
+            f"dataset {dataset.metadata.name!r} has observations of {dataset.obs_dim} and actions of "
+            f"{dataset.act_dim} numbers, but {env_id} has observation shape {obs_shape} and action shape "
+            f"{act_shape}: the dataset does not belong to this environment"
+        )
+
+
+def fit_normalizers(datasets: Sequence[TrajectoryDataset], normalization: str) -> list[StateNormalizer]:
+    if normalization not in NORMALIZATIONS:
+        raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {normalization!r}")
+    if normalization == "per-task":
+        return [StateNormalizer.fit(d.observations) for d in datasets]
+    observations = [d.observations for d in datasets]
+    shared = StateNormalizer.fit(observations[0] if len(observations) == 1 else np.concatenate(observations),
+                                 enabled=normalization == "global")
+    return [shared] * len(datasets)
+
+
+def assemble_run(config: RunSettings, dataset_names: Sequence[str],
+                 normalization: str = "global") -> AssembledRun:
+    """Threads, datasets, normalisers, samplers, seed, model and trainer, in that order.
+
+    The trainer's own sampler is the first dataset's; lifelong learning hands it other batches.
+    """
+    if config.num_threads:
+        torch.set_num_threads(config.num_threads)
+    datasets = [open_dataset(name, config.cache_dir, config.dataset_episodes) for name in dataset_names]
+    for dataset in datasets:
+        check_env_matches(dataset)
+    dims = {(d.obs_dim, d.act_dim) for d in datasets}
+    if len(dims) != 1:
+        raise ValueError(f"the tasks' datasets disagree on (observation, action) sizes: {sorted(dims)}")
+    normalizers = fit_normalizers(datasets, normalization)
+    samplers = [SegmentSampler(d, config.context_len, config.reward_scale, n,
+                               max_timestep=config.max_ep_len - 1) for d, n in zip(datasets, normalizers)]
+    obs_dim, act_dim = dims.pop()
+    torch.manual_seed(config.seed)
+    model = make_model(config.kind, obs_dim, act_dim, **model_kwargs(config))
+    trainer = Trainer(model, samplers[0], batch_size=config.batch_size, learning_rate=config.learning_rate,
+                      weight_decay=config.weight_decay, betas=config.betas, warmup_steps=config.warmup_steps,
+                      grad_clip=config.grad_clip, seed=config.seed)
+    return AssembledRun(datasets, normalizers, samplers, trainer)
