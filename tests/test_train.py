@@ -28,11 +28,15 @@ def dataset_file(tmp_path_factory) -> Path:
 def tiny_args(dataset: Path, out: Path, **extra) -> list[str]:
     settings = dict(dataset=dataset, out=out, kind="dt", embed_dim=16, n_layers=1, head_size=8, batch_size=8,
                     updates=12, warmup_steps=3, eval_every=0, eval_episodes=2, checkpoint_every=4, log_every=2,
-                    progress="false", tensorboard="false")
+                    progress=False, tensorboard=False)
     settings.update(extra)
     argv = []
     for key, value in settings.items():
-        argv += [f"--{key.replace('_', '-')}", str(value)]
+        flag = key.replace("_", "-")
+        if isinstance(value, bool):
+            argv.append(f"--{flag}" if value else f"--no-{flag}")
+        else:
+            argv += [f"--{flag}", str(value)]
     return argv
 
 
@@ -160,7 +164,7 @@ def test_dataset_that_does_not_match_its_environment(tmp_path, capsys):
 
 
 def test_unknown_dataset_and_kind(tmp_path, capsys):
-    assert train_main(["--dataset", "no-such-dataset", "--out", str(tmp_path / "x"), "--progress", "false"]) == 2
+    assert train_main(["--dataset", "no-such-dataset", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
     assert "no-such-dataset" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         train_main(["--kind"])

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +46,66 @@ def check_recipe(config) -> None:
     if config.state_carry and config.kind == "dt":
         raise ValueError("state_carry needs a recurrent model: 'dt' trains on independent K-step windows and has "
                          "no state to carry across segments; use a drwkv kind")
+
+
+# --- start-up validation shared by the single-task and lifelong configs ---------------------------------
+# Every value is checked when the config is made, so a bad one fails in the first second, not after the
+# dataset build or the whole training run (a NaN target return used to surface only in the env).
+def check_field_types(config) -> None:
+    """Each field holds its annotated type (a JSON config file can hold anything); numbers are finite."""
+    hints = typing.get_type_hints(type(config))
+    for f in dataclasses.fields(config):
+        name, value, hint = f.name, getattr(config, f.name), hints[f.name]
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value is None and type(None) in typing.get_args(hint):
+            continue
+        if typing.get_origin(hint) is tuple:
+            item = args[0] if args else float
+            if not isinstance(value, (tuple, list)):
+                raise ValueError(f"{name} must be a list of {item.__name__}s, got {value!r}")
+            for entry in value:
+                _check_scalar(f"{name} entry", entry, item)
+        else:
+            _check_scalar(name, value, args[0] if args else hint)
+
+
+def _check_scalar(name: str, value: Any, kind: type) -> None:
+    if kind is bool:
+        ok = isinstance(value, bool)
+    elif kind is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif kind is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if ok and not math.isfinite(value):
+            raise ValueError(f"{name} must be a finite number, got {value}")
+    else:
+        ok = isinstance(value, kind)
+    if not ok:
+        raise ValueError(f"{name} must be {'a' if kind is not int else 'an'} {kind.__name__}, got {value!r}")
+
+
+def check_at_least(config, minimum: int | float, *names: str) -> None:
+    for name in names:
+        if getattr(config, name) < minimum:
+            raise ValueError(f"{name} must be >= {minimum}, got {getattr(config, name)}")
+
+
+def check_learning_settings(config) -> None:
+    """Model sizes (by building the model's own config), optimiser, evaluation and run settings."""
+    from drwkv.models.config import ModelConfig
+
+    if config.kind not in KINDS:
+        raise ValueError(f"unknown model kind {config.kind!r}; choose one of {', '.join(KINDS)}")
+    check_at_least(config, 1, "embed_dim", "n_layers", "n_heads", "head_size", "context_len", "max_ep_len",
+                   "batch_size", "eval_episodes", "dataset_episodes")
+    check_at_least(config, 0, "warmup_steps", "weight_decay", "seed", "eval_seed", "num_threads")
+    ModelConfig(config.kind, 1, 1, **model_kwargs(config))  # divisibility of heads, dropout range
+    if config.learning_rate <= 0 or config.reward_scale <= 0 or config.grad_clip <= 0:
+        raise ValueError("learning_rate, reward_scale and grad_clip must be > 0, got "
+                         f"{config.learning_rate}, {config.reward_scale}, {config.grad_clip}")
+    if len(config.betas) != 2 or not all(0.0 <= b < 1.0 for b in config.betas):
+        raise ValueError(f"betas must be two numbers in [0, 1), got {config.betas}")
+    check_dclaw_eval_noise(config.dclaw_eval_noise)
 
 
 @dataclass
@@ -99,22 +160,19 @@ class TrainConfig:
     progress: bool = True
 
     def __post_init__(self):
-        if self.kind not in KINDS:
-            raise ValueError(f"unknown model kind {self.kind!r}; choose one of {', '.join(KINDS)}")
-        positive = ("updates", "batch_size", "context_len", "embed_dim", "n_layers", "eval_episodes",
-                    "checkpoint_every", "log_every", "max_ep_len", "dataset_episodes")
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        check_dclaw_eval_noise(self.dclaw_eval_noise)
-        check_recipe(self)
-        if self.eval_every < 0 or self.warmup_steps < 0:
-            raise ValueError("eval_every and warmup_steps must be >= 0")
-        if self.learning_rate <= 0 or self.reward_scale <= 0:
-            raise ValueError("learning_rate and reward_scale must be > 0")
+        check_field_types(self)
         self.betas = tuple(float(b) for b in self.betas)
         self.target_returns = tuple(float(r) for r in self.target_returns)
-        self.eval_at = tuple(int(s) for s in self.eval_at)
+        self.eval_at = tuple(self.eval_at)
+        if not self.dataset:
+            raise ValueError("dataset must name a dataset, a D4RL file or a Minari folder")
+        check_at_least(self, 1, "updates", "checkpoint_every", "log_every")
+        check_at_least(self, 0, "eval_every")
+        check_learning_settings(self)
+        check_recipe(self)
+        late = [s for s in self.eval_at if not 1 <= s <= self.updates]
+        if late:
+            raise ValueError(f"eval_at steps must be in [1, updates={self.updates}], got {late}")
 
     def evaluates_at(self, step: int) -> bool:
         """Whether the run evaluates after ``step`` updates (it always does after the last)."""
@@ -170,20 +228,12 @@ CORL_TARGET_RETURNS = {"halfcheetah": (12_000.0, 6_000.0), "hopper": (3_600.0, 1
                        "walker2d": (5_000.0, 2_500.0)}
 
 
-def _parse_bool(text: str) -> bool:
-    lowered = text.lower()
-    if lowered in ("1", "true", "yes", "on"):
-        return True
-    if lowered in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
-
-
 def _add_field(parser: argparse.ArgumentParser, name: str, hint: Any) -> None:
     flag = "--" + name.replace("_", "-")
     origin, args = typing.get_origin(hint), typing.get_args(hint)
     if hint is bool:
-        parser.add_argument(flag, type=_parse_bool, metavar="BOOL", default=argparse.SUPPRESS)
+        # --x / --no-x (a value such as `--x false` is an error, not silently truthy text)
+        parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS)
     elif origin is tuple:
         item = args[0] if args else float
         parser.add_argument(flag, type=item, nargs="*", default=argparse.SUPPRESS)

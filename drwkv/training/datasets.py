@@ -19,11 +19,11 @@ def dataset_names() -> list[str]:
 
 
 def open_dataset(name: str, cache_dir: str | None = None, episodes: int = 300,
-                 env_id: str | None = None) -> TrajectoryDataset:
+                 env_id: str | None = None, progress: bool = True) -> TrajectoryDataset:
     """``name`` is a path (``.hdf5``/``.h5`` file in D4RL layout, or a Minari dataset folder) or a dataset
     name such as ``dclaw-T0-expert`` (``episodes`` episodes) or ``hopper-medium``, loaded from the cache or
     built there from the committed policies. ``env_id`` names the environment of a file or folder that
-    names none (or overrides the one it names)."""
+    names none (or overrides the one it names); ``progress`` shows the build's progress bar."""
     path = Path(name).expanduser()
     if path.is_file():
         return read_d4rl(path, env_id=env_id)
@@ -33,11 +33,11 @@ def open_dataset(name: str, cache_dir: str | None = None, episodes: int = 300,
         raise ValueError(f"--env-id applies to dataset files and folders; {name!r} is a named dataset "
                          "whose environment is known")
     if match := DCLAW_NAME.match(name):
-        return dclaw_dataset(int(match.group(1)), episodes=episodes, cache=cache_dir, progress=True)
+        return dclaw_dataset(int(match.group(1)), episodes=episodes, cache=cache_dir, progress=progress)
     for env in LOCOMOTION_IDS:
         for level in LOCOMOTION_LEVELS:
             if name == f"{env}-{level}":
-                return locomotion_dataset(env, level, cache=cache_dir, progress=True)
+                return locomotion_dataset(env, level, cache=cache_dir, progress=progress)
     raise ValueError(
         f"unknown dataset {name!r}: not a file or folder, and not one of {', '.join(dataset_names())}"
     )
