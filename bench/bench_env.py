@@ -21,7 +21,8 @@ TARGET_STEPS_PER_SECOND = 1500.0
 
 
 def bench_valve(valve: int, steps: int, randomize: bool, seed: int) -> dict:
-    from drwkv_envs.dclaw import EPISODE_STEPS, DClawTurnEnv
+    from drwkv_envs.dclaw import DClawTurnEnv
+    from drwkv_envs.registration import EPISODE_STEPS
 
     env = DClawTurnEnv(valve=valve, randomize=randomize)
     actions = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(steps, 9)).astype(np.float32)

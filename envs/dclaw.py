@@ -8,7 +8,9 @@ A lean environment over the ``mujoco`` bindings (no mujoco-py, no gymnasium Mujo
 - action (9, float32) in [-1, 1]: joint targets mapped linearly onto the commanded joint ranges; each
   step's target may lie at most the joint speed limit (pi rad/s) times the step (0.1 s) away from the
   joint's *current position* (ROBEL's action pipeline), so a blocked finger's target cannot run ahead.
-- 40 substeps of 2.5 ms per step (10 Hz); episodes are truncated after 40 steps, never terminated.
+- 40 substeps of 2.5 ms per step (10 Hz); never terminated. Episodes end by truncation after
+  ``registration.EPISODE_STEPS`` (40) steps, by the ``TimeLimit`` that ``gym.make`` wraps around the
+  registered ids; a ``DClawTurnEnv`` made directly runs until it is reset.
 - fixed task: start at 0, target pi; random task: start in +-pi/3, target pi +- pi/3. The target is
   kept as ROBEL keeps it: wrapped into [-pi, pi) and rounded to float32, so the fixed task's first
   angle error is +3.1415926 (float32(-pi) lies just beyond -pi).
@@ -48,7 +50,6 @@ from drwkv_envs import task  # noqa: E402
 
 SUBSTEPS = 40
 CONTROL_DT = SUBSTEPS * claw.TIMESTEP  # 0.1 s
-EPISODE_STEPS = 40
 JOINT_SPEED_LIMIT = math.pi  # rad/s
 FIXED_START, FIXED_TARGET = 0.0, math.pi
 RANDOM_RANGE = math.pi / 3
@@ -68,12 +69,9 @@ class DClawTurnEnv(gym.Env):
 
     def __init__(self, valve: int = 0, randomize: bool = False, render_mode: str | None = None,
                  width: int = 480, height: int = 480, camera: str = "main",
-                 episode_steps: int = EPISODE_STEPS, reset_noise_scale: float = 0.0,
-                 valve_collision: str = "hull"):
+                 reset_noise_scale: float = 0.0, valve_collision: str = "hull"):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"DClawTurnEnv: render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if not isinstance(episode_steps, int) or episode_steps < 1:
-            raise ValueError(f"DClawTurnEnv: episode_steps must be a positive int, got {episode_steps!r}")
         if not (isinstance(reset_noise_scale, (int, float)) and math.isfinite(reset_noise_scale)
                 and 0.0 <= reset_noise_scale <= 0.5):
             raise ValueError("DClawTurnEnv: reset_noise_scale must be a number in [0, 0.5] radians, "
@@ -85,7 +83,6 @@ class DClawTurnEnv(gym.Env):
         self.valve = int(valve)
         self.randomize = bool(randomize)
         self.render_mode = render_mode
-        self.episode_steps = episode_steps
         self._width, self._height, self._camera = width, height, camera
         self.data = mujoco.MjData(self.model)
         finger_joints = [self.model.joint(f"f{k}_j{j}").id for k in range(3) for j in range(3)]
@@ -111,7 +108,6 @@ class DClawTurnEnv(gym.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float32)
 
         self.target_angle = FIXED_TARGET
-        self._steps = 0
         self._renderer = None
 
     # ----------------------------------------------------------------------------------------------
@@ -185,7 +181,6 @@ class DClawTurnEnv(gym.Env):
         self.model.site_pos[self._target_site, 0] = self._mark_radius * math.cos(self.target_angle)
         self.model.site_pos[self._target_site, 1] = self._mark_radius * math.sin(self.target_angle)
         mujoco.mj_forward(self.model, self.data)
-        self._steps = 0
         return self._observation(), self.state_info()
 
     def set_state(self, finger_qpos, finger_qvel=None, valve_angle: float | None = None):
@@ -217,13 +212,11 @@ class DClawTurnEnv(gym.Env):
         np.clip(target, self._ctrl_low, self._ctrl_high, out=self._target_ctrl)
         self.data.ctrl[:] = self._target_ctrl
         mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
-        self._steps += 1
 
         info = self.state_info()
         reward = (info["target_dist_cost"] + info["pose_diff_cost"] + info["joint_vel_cost"]
                   + info["bonus_small"] + info["bonus_big"])
-        truncated = self._steps >= self.episode_steps
-        return self._observation(), float(reward), False, truncated, info
+        return self._observation(), float(reward), False, False, info
 
     # ----------------------------------------------------------------------------------------------
     def render(self):
