@@ -82,26 +82,78 @@ def _make_backward(backward_op):
     return backward
 
 
-def _fake_forward(*args):
-    v, state = args[-4], args[-1]  # (k, v, w, u, state) or (r, k, v, w, u, state)
-    return torch.empty_like(v, memory_format=torch.contiguous_format), torch.empty_like(
-        state, memory_format=torch.contiguous_format
-    )
+# Fake kernels: the output shapes and dtypes of each op, after checking the contract the C++ kernels
+# check (csrc/wkv4.cpp, csrc/wkv6.cpp), so tracing (torch.compile, opcheck) refuses what the kernels refuse.
+def _check_contract(op: str, expected: dict[str, tuple]) -> None:
+    """Every tensor has its layout's shape and one kernel dtype (``expected``: name -> (tensor, shape))."""
+    first = next(iter(expected.values()))[0]
+    for name, (t, shape) in expected.items():
+        bad_shape = lambda: f"{op}: {name} must have shape {shape}, got {tuple(t.shape)}"  # noqa: E731
+        torch._check(t.dtype in _KERNEL_DTYPES, lambda: f"{op}: {name} must be float32 or float64, got {t.dtype}")
+        torch._check(t.dtype == first.dtype, lambda: f"{op}: {name} has dtype {t.dtype}, not {first.dtype}")
+        torch._check(t.dim() == len(shape), bad_shape)
+        for size, want in zip(t.shape, shape):  # one check per size, so dynamic shapes get runtime asserts
+            torch._check(size == want, bad_shape)
 
 
-def _fake_backward(*args):
-    inputs = args[:-2]  # the forward's inputs, followed by grad_y and grad_state
-    return tuple(torch.empty_like(t, memory_format=torch.contiguous_format) for t in inputs)
+def _empty(t: torch.Tensor) -> torch.Tensor:
+    return torch.empty_like(t, memory_format=torch.contiguous_format)
+
+
+def _wkv4_layout(k, v, w, u, state) -> dict[str, tuple]:
+    torch._check(k.dim() == 3, lambda: f"wkv4: k must be (B,T,C), got {tuple(k.shape)}")
+    B, T, C = k.shape
+    return {"k": (k, (B, T, C)), "v": (v, (B, T, C)), "w": (w, (C,)), "u": (u, (C,)),
+            "state": (state, (B, 3, C))}
+
+
+def _matrix_layout(op, r, k, v, w, u, state, w_per_token: bool) -> dict[str, tuple]:
+    torch._check(r.dim() == 4, lambda: f"{op}: r must be (B,T,H,N), got {tuple(r.shape)}")
+    B, T, H, N = r.shape
+    return {"r": (r, (B, T, H, N)), "k": (k, (B, T, H, N)), "v": (v, (B, T, H, N)),
+            "w": (w, (B, T, H, N) if w_per_token else (H, N)), "u": (u, (H, N)),
+            "state": (state, (B, H, N, N))}
+
+
+def _with_grads(layout: dict[str, tuple], grad_y, grad_state, y_like: str) -> dict[str, tuple]:
+    """The backward's contract: the forward's inputs, grad_y shaped like y (like ``y_like``), grad_state
+    like state."""
+    return {**layout, "grad_y": (grad_y, layout[y_like][1]), "grad_state": (grad_state, layout["state"][1])}
+
+
+@torch.library.register_fake("drwkv::wkv4_forward")
+def _wkv4_forward_fake(k, v, w, u, state):
+    _check_contract("wkv4_forward", _wkv4_layout(k, v, w, u, state))
+    return _empty(v), _empty(state)
+
+
+@torch.library.register_fake("drwkv::wkv4_backward")
+def _wkv4_backward_fake(k, v, w, u, state, grad_y, grad_state):
+    _check_contract("wkv4_backward", _with_grads(_wkv4_layout(k, v, w, u, state), grad_y, grad_state, "v"))
+    return tuple(_empty(t) for t in (k, v, w, u, state))
+
+
+def _register_matrix_fakes(name: str, w_per_token: bool) -> None:
+    @torch.library.register_fake(f"drwkv::{name}_forward")
+    def forward_fake(r, k, v, w, u, state):
+        _check_contract(f"{name}_forward", _matrix_layout(name, r, k, v, w, u, state, w_per_token))
+        return _empty(v), _empty(state)
+
+    @torch.library.register_fake(f"drwkv::{name}_backward")
+    def backward_fake(r, k, v, w, u, state, grad_y, grad_state):
+        layout = _matrix_layout(name, r, k, v, w, u, state, w_per_token)
+        _check_contract(f"{name}_backward", _with_grads(layout, grad_y, grad_state, "v"))
+        return tuple(_empty(t) for t in (r, k, v, w, u, state))
+
+
+_register_matrix_fakes("wkv5", w_per_token=False)
+_register_matrix_fakes("wkv6", w_per_token=True)
 
 
 for _name in ("wkv4", "wkv5", "wkv6"):
-    _fwd = f"drwkv::{_name}_forward"
-    _bwd = f"drwkv::{_name}_backward"
-    torch.library.register_fake(_fwd)(_fake_forward)
-    torch.library.register_fake(_bwd)(_fake_backward)
-    torch.library.register_autograd(
-        _fwd, _make_backward(getattr(torch.ops.drwkv, f"{_name}_backward").default), setup_context=_setup_context
-    )
+    torch.library.register_autograd(f"drwkv::{_name}_forward",
+                                    _make_backward(getattr(torch.ops.drwkv, f"{_name}_backward").default),
+                                    setup_context=_setup_context)
 
 _wkv4_forward = torch.ops.drwkv.wkv4_forward.default
 _wkv5_forward = torch.ops.drwkv.wkv5_forward.default

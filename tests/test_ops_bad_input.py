@@ -154,3 +154,51 @@ def test_valid_calls_are_not_rejected(op_name):
     args = {name: torch.randn(shapes[name]) for name in names if name != "state"}
     y, state = call(fn, names, args)
     assert y.shape == shapes["v"] and state.shape == shapes["state"]
+
+
+# --- the fake kernels (what torch.compile and opcheck trace with) check the same contract -------------
+RAW = {name: (getattr(torch.ops.drwkv, f"{name}_forward").default,
+              getattr(torch.ops.drwkv, f"{name}_backward").default) for name in OPS}
+
+
+def fake_args(op_name, dtype=torch.float32, **changed):
+    """Fake tensors for every argument of the raw forward op (``changed``: name -> other shape or dtype)."""
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    _, names, shapes_of = OPS[op_name]
+    shapes = shapes_of(2, 3, 2, 4)
+    mode = FakeTensorMode()
+    with mode:
+        args = []
+        for name in names:
+            change = changed.get(name)
+            shape = change if isinstance(change, tuple) else shapes[name]
+            args.append(torch.empty(shape, dtype=change if isinstance(change, torch.dtype) else dtype))
+    return mode, args, shapes
+
+
+@pytest.mark.parametrize("op_name", sorted(OPS))
+def test_fake_kernels_give_the_kernels_shapes(op_name):
+    forward, backward = RAW[op_name]
+    for dtype in (torch.float32, torch.float64):
+        mode, args, shapes = fake_args(op_name, dtype)
+        with mode:
+            y, state = forward(*args)
+            grad_y, grad_state = torch.empty(shapes["v"], dtype=dtype), torch.empty(shapes["state"], dtype=dtype)
+            grads = backward(*args, grad_y, grad_state)
+        assert y.shape == shapes["v"] and state.shape == shapes["state"] and y.dtype == state.dtype == dtype
+        assert [tuple(g.shape) for g in grads] == [tuple(a.shape) for a in args]
+
+
+@pytest.mark.parametrize("op_name", sorted(OPS))
+def test_fake_kernels_refuse_what_the_kernels_refuse(op_name):
+    forward, backward = RAW[op_name]
+    names = OPS[op_name][1]
+    for name in names:
+        for change in ((7,), torch.float16, torch.int64):
+            mode, args, shapes = fake_args(op_name, **{name: change})
+            with mode, pytest.raises(RuntimeError, match=rf"{op_name}(_forward)?: {name}\b"):
+                forward(*args)
+    mode, args, shapes = fake_args(op_name)
+    with mode, pytest.raises(RuntimeError, match=rf"{op_name}_backward: grad_state must have shape"):
+        backward(*args, torch.empty(shapes["v"]), torch.empty(1, 2))
