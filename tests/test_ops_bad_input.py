@@ -184,8 +184,8 @@ def test_fake_kernels_give_the_kernels_shapes(op_name):
         mode, args, shapes = fake_args(op_name, dtype)
         with mode:
             y, state = forward(*args)
-            grad_y, grad_state = torch.empty(shapes["v"], dtype=dtype), torch.empty(shapes["state"], dtype=dtype)
-            grads = backward(*args, grad_y, grad_state)
+            grads = backward(*args, torch.empty(shapes["v"], dtype=dtype),
+                             torch.empty(shapes["state"], dtype=dtype))
         assert y.shape == shapes["v"] and state.shape == shapes["state"] and y.dtype == state.dtype == dtype
         assert [tuple(g.shape) for g in grads] == [tuple(a.shape) for a in args]
 

@@ -28,7 +28,7 @@ from torch import nn
 
 from drwkv.models.config import ModelConfig
 from drwkv.models.embedding import ActionHead, TrajectoryEmbedding
-from drwkv.models.rwkv import RWKVBackbone, StackedLinear
+from drwkv.models.rwkv import RWKVBackbone
 from drwkv.models.transformer import CausalSelfAttention, TransformerBackbone
 
 CHECKPOINT_FORMAT = "drwkv.models/1"
@@ -218,7 +218,8 @@ def _check_timesteps(timesteps):
 
 def _init_weights(module: nn.Module) -> None:
     """GPT-style init (CORL's DT) for every Linear/Embedding; RWKV's own parameters (decays, mixes,
-    LoRA factors) keep the layer-dependent values their constructors gave them. DT's fused q/k/v map is
+    LoRA factors, and the StackedLinear maps, whose constructor draws this same N(0, 0.02)) keep the
+    values their constructors gave them. DT's fused q/k/v map is
     Xavier-uniform, as CORL's nn.MultiheadAttention initialises its in_proj (``apply`` visits the
     attention after its Linear children, so this overrides their GPT init)."""
     if isinstance(module, CausalSelfAttention):
@@ -228,5 +229,5 @@ def _init_weights(module: nn.Module) -> None:
         nn.init.normal_(module.weight, std=0.02)
         if module.bias is not None:
             nn.init.zeros_(module.bias)
-    elif isinstance(module, (nn.Embedding, StackedLinear)):
+    elif isinstance(module, nn.Embedding):
         nn.init.normal_(module.weight, std=0.02)
