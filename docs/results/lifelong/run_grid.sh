@@ -13,7 +13,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 common=(--embed-dim 64 --n-layers 2 --head-size 32 --updates-per-task 300 --eval-episodes 10
-        --dataset-episodes 100 --dclaw-eval-noise 0.1 --num-threads 1 --progress false)
+        --dataset-episodes 100 --dclaw-eval-noise 0.1 --num-threads 1 --no-progress)
 declare -A flags=(
   [drwkv6-replay]="--kind drwkv6 --strategy replay"
   [drwkv6-finetune]="--kind drwkv6 --strategy finetune"

@@ -19,7 +19,7 @@ for env in $envs; do
         python -m drwkv.train --dataset "$env-medium" --kind "$kind" --seed "$seed" \
           --embed-dim 64 --n-layers 2 --head-size 32 --context-len 20 --updates 1000 --batch-size 64 \
           --reward-scale 0.001 --target-returns "${target[$env]}" --eval-every 0 --eval-episodes 10 \
-          --num-threads 1 --progress false --tensorboard false --out "$out" > "$out.log" 2>&1
+          --num-threads 1 --no-progress --no-tensorboard --out "$out" > "$out.log" 2>&1
       fi
       mkdir -p "$docs"
       cp "$out/summary.json" "$out/curves.png" "$docs/"
