@@ -1,34 +1,49 @@
-"""Training throughput: updates per second of every model kind at the same width and depth.
+"""Training throughput: updates per second of every model kind at the same width and depth, in float32
+and bf16, against each update's matmul floor.
 
 One update = the trainer's real step (parallel forward on a batch of K-step segments, masked MSE,
 backward, gradient clipping, AdamW), on the default model size (embedding 128, 3 layers, head size 64,
-batch 64), for context lengths K = 20 (60 tokens) and K = 200 (600 tokens). All kinds are measured in
-the same run, interleaved round by round, so a busy machine slows them alike and the ratios hold.
+dropout 0.1, batch 64), for context lengths K = 20 (60 tokens) and K = 200 (600 tokens); ``bf16`` runs
+the forward under CPU autocast (drwkv.mixed_precision). All kinds, both precisions and the two
+``torch.mm`` rate probes are measured in the same run, interleaved round by round, so a busy machine
+slows them alike and the ratios hold.
+
+The matmul floor of an update is its FLOPs (torch's FlopCounterMode: every matrix product of forward and
+backward; the WKV and token-mix kernels count nothing) at this machine's ``torch.mm`` rate of the same
+precision, measured on 1024 x 1024 x 1024 products. ``floor share`` = floor / measured time: 100% would
+be an update that does nothing but matrix products at the large-GEMM rate.
 
     python bench/bench_train.py                       # -> bench/results/train_throughput.{json,md}
-    python -m pytest bench/bench_train.py --benchmark-only   # the same through pytest-benchmark
+    python bench/bench_train.py --profile             # + where the time goes, by kind of op
+    python -m pytest bench/bench_train.py --benchmark-only   # the same updates through pytest-benchmark
 
-Targets: DRWKV6 no slower than DT at K = 20, and at least 2x faster at K = 200.
+Targets: DRWKV6 / DT >= 1x at K = 20 and >= 2x at K = 200 (each precision); bf16 >= 1.5x float32's
+speed for every kind; DT and DRWKV6 at >= 50% of their float32 matmul floor at K = 20.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import platform
 import statistics
 import time
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
+from drwkv.mixed_precision import PRECISIONS, autocast_context, bf16_hardware
 from drwkv.models import make_model
-from drwkv.training.segments import Batch
 from drwkv.training.allocator import keep_freed_memory
-from drwkv.training.trainer import masked_action_loss, make_optimizer
+from drwkv.training.segments import Batch
+from drwkv.training.trainer import make_optimizer, masked_action_loss
 
 KINDS = ("dt", "drwkv4", "drwkv5", "drwkv6")
 STATE_DIM, ACT_DIM = 17, 6
+MM_SIZE = 1024
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
@@ -44,52 +59,196 @@ def synthetic_batch(batch: int, context: int, seed: int = 0) -> Batch:
 class Updater:
     """The trainer's update on a fixed batch (data sampling is not what is being measured)."""
 
-    def __init__(self, kind: str, context: int, batch: int):
+    def __init__(self, kind: str, context: int, batch: int, precision: str = "fp32"):
         keep_freed_memory()  # as the Trainer does
         torch.manual_seed(0)
+        self.precision = precision
         self.model = make_model(kind, STATE_DIM, ACT_DIM, context_len=context, max_ep_len=1000).train()
         self.optimizer = make_optimizer(self.model, 1e-4, 1e-4, (0.9, 0.999))
         self.batch = synthetic_batch(batch, context)
 
     def __call__(self) -> float:
         b = self.batch
-        loss = masked_action_loss(self.model(b.states, b.actions, b.returns_to_go, b.timesteps,
-                                             padding_mask=b.padding_mask), b.actions, b.padding_mask)
+        with autocast_context(self.precision):
+            predicted = self.model(b.states, b.actions, b.returns_to_go, b.timesteps, padding_mask=b.padding_mask)
+            loss = masked_action_loss(predicted, b.actions, b.padding_mask)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), 0.25)
         self.optimizer.step()
         return float(loss.detach())
 
+    def flops(self) -> int:
+        with FlopCounterMode(display=False) as counter:
+            self()
+        return counter.get_total_flops()
 
-def measure(contexts=(20, 200), batch=64, rounds=5, updates_per_round=4, threads=2) -> list[dict]:
+
+class MatmulProbe:
+    """``torch.mm`` of two n x n matrices in one precision; its rate is the floor's reference."""
+
+    def __init__(self, precision: str, n: int = MM_SIZE):
+        dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+        g = torch.Generator().manual_seed(0)
+        self.a, self.b = (torch.randn(n, n, generator=g).to(dtype) for _ in range(2))
+        self.flops = 2 * n**3
+
+    def __call__(self) -> None:
+        torch.mm(self.a, self.b)
+
+
+def measure(contexts=(20, 200), batch=64, rounds=5, updates_per_round=4, threads=2,
+            precisions=PRECISIONS) -> dict:
     torch.set_num_threads(threads)
-    rows = []
+    rows, mm_rates = [], {p: [] for p in precisions}
+    probes = {p: MatmulProbe(p) for p in precisions}
     for context in contexts:
-        updaters = {kind: Updater(kind, context, batch) for kind in KINDS}
-        for updater in updaters.values():  # warm-up: allocator, first-call costs
-            updater()
-        times: dict[str, list[float]] = {kind: [] for kind in KINDS}
+        updaters = {(kind, p): Updater(kind, context, batch, p) for kind in KINDS for p in precisions}
+        for job in list(updaters.values()) + list(probes.values()):  # warm-up: allocator, first-call costs
+            job()
+        flops = {key: updater.flops() for key, updater in updaters.items()}
+        times: dict = defaultdict(list)
         for _ in range(rounds):
-            for kind, updater in updaters.items():
+            for p, probe in probes.items():
+                start = time.perf_counter()
+                for _ in range(4):
+                    probe()
+                mm_rates[p].append(4 * probe.flops / (time.perf_counter() - start))
+            for key, updater in updaters.items():
                 start = time.perf_counter()
                 for _ in range(updates_per_round):
                     updater()
-                times[kind].append((time.perf_counter() - start) / updates_per_round)
-        for kind in KINDS:
-            seconds = statistics.median(times[kind])
-            rows.append({"kind": kind, "context": context, "batch": batch, "threads": threads,
-                         "seconds_per_update": seconds, "updates_per_s": 1.0 / seconds})
-    return rows
+                times[key].append((time.perf_counter() - start) / updates_per_round)
+        for (kind, p), updater in updaters.items():
+            rows.append({"kind": kind, "context": context, "precision": p, "batch": batch, "threads": threads,
+                         "seconds_per_update": statistics.median(times[(kind, p)]), "flops": flops[(kind, p)]})
+    rates = {p: statistics.median(r) for p, r in mm_rates.items()}
+    for r in rows:
+        r["updates_per_s"] = 1.0 / r["seconds_per_update"]
+        r["floor_seconds"] = r["flops"] / rates[r["precision"]]
+        r["floor_share"] = r["floor_seconds"] / r["seconds_per_update"]
+    return {"cpu": cpu_name(), "bf16_hardware": bf16_hardware(), "threads": threads, "rounds": rounds,
+            "mm_size": MM_SIZE, "mm_gflops": {p: rate / 1e9 for p, rate in rates.items()}, "rows": rows}
 
 
-def table(rows: list[dict]) -> str:
-    lines = ["| K (steps) | kind | updates/s | ms/update | vs DT |", "|---|---|---|---|---|"]
-    for context in sorted({r["context"] for r in rows}):
-        dt = next(r for r in rows if r["context"] == context and r["kind"] == "dt")
-        for r in (r for r in rows if r["context"] == context):
-            lines.append(f"| {context} | {r['kind']} | {r['updates_per_s']:.2f} | {1000 * r['seconds_per_update']:.0f} | "
-                         f"{r['updates_per_s'] / dt['updates_per_s']:.2f}x |")
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+# --- where the rest of the time goes ------------------------------------------------------------------
+OP_GROUPS = (  # first match wins; matched against the profiler's op names
+    ("matmul", ("aten::mm", "aten::bmm", "aten::addmm", "aten::baddbmm", "aten::matmul", "aten::linear",
+                "aten::_scaled_dot_product", "mkldnn")),
+    ("WKV kernel", ("drwkv::wkv",)),
+    ("token mix", ("drwkv::token_mix",)),
+    ("dropout", ("aten::bernoulli", "aten::native_dropout", "aten::dropout")),
+    ("norm", ("layer_norm", "group_norm")),
+    ("optimizer", ("Optimizer.", "aten::_foreach", "aten::_fused_adam", "aten::addcdiv", "aten::addcmul",
+                   "aten::lerp", "aten::sqrt")),
+    ("copy / layout", ("aten::copy_", "aten::_to_copy", "aten::clone", "aten::cat", "aten::stack",
+                       "aten::contiguous", "aten::fill_", "aten::zero_", "aten::zeros", "aten::empty",
+                       "aten::resize_", "aten::as_strided", "aten::transpose", "aten::view", "aten::reshape",
+                       "aten::permute", "aten::unsqueeze", "aten::select", "aten::slice", "aten::t",
+                       "aten::expand", "aten::new_", "aten::unbind", "aten::split")),
+    ("activation", ("gelu", "tanh", "sigmoid", "silu", "relu", "threshold", "aten::softmax", "_softmax")),
+    ("reduction", ("aten::sum", "aten::mean", "aten::norm", "aten::linalg_vector_norm", "aten::max")),
+    ("elementwise", ("aten::mul", "aten::add", "aten::sub", "aten::div", "aten::where", "aten::pow",
+                     "aten::square", "aten::neg", "aten::exp", "aten::clamp", "aten::rsub")),
+)
+
+
+def op_group(name: str) -> str:
+    for group, patterns in OP_GROUPS:
+        if any(p in name for p in patterns):
+            return group
+    return "other (Python, autograd engine, small ops)"
+
+
+def profile(kind: str, context: int, batch: int, precision: str, threads: int, updates: int = 3) -> dict:
+    """Self CPU time of one update's ops, summed by group (ms per update)."""
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
+
+    torch.set_num_threads(threads)
+    updater = Updater(kind, context, batch, precision)
+    updater()
+    updater()
+    with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(updates):
+            updater()
+    groups: dict[str, float] = defaultdict(float)
+    for event in prof.key_averages():
+        groups[op_group(event.key)] += event.self_cpu_time_total / 1000.0 / updates
+    return dict(sorted(groups.items(), key=lambda kv: -kv[1]))
+
+
+# --- reporting ----------------------------------------------------------------------------------------
+def table(result: dict) -> str:
+    rows = result["rows"]
+    rates = result["mm_gflops"]
+    lines = [f"CPU: {result['cpu']} ({result['bf16_hardware'] or 'no AMX/AVX512-BF16'}), "
+             f"{result['threads']} threads, {result['rounds']} rounds; torch.mm {MM_SIZE}^3: "
+             + ", ".join(f"{p} {rate:.0f} GFLOP/s" for p, rate in rates.items()), "",
+             "| K | kind | precision | updates/s | ms/update | vs DT | bf16 speed-up | GFLOP/update | "
+             "floor ms | floor share |", "|---|---|---|---|---|---|---|---|---|---|"]
+    by = {(r["kind"], r["context"], r["precision"]): r for r in rows}
+    for r in rows:
+        dt = by[("dt", r["context"], r["precision"])]
+        fp32 = by.get((r["kind"], r["context"], "fp32"))
+        speedup = f"{r['updates_per_s'] / fp32['updates_per_s']:.2f}x" if r["precision"] != "fp32" and fp32 else ""
+        lines.append(f"| {r['context']} | {r['kind']} | {r['precision']} | {r['updates_per_s']:.2f} | "
+                     f"{1000 * r['seconds_per_update']:.0f} | {r['updates_per_s'] / dt['updates_per_s']:.2f}x | "
+                     f"{speedup} | {r['flops'] / 1e9:.1f} | {1000 * r['floor_seconds']:.0f} | "
+                     f"{100 * r['floor_share']:.0f}% |")
+    return "\n".join(lines)
+
+
+def verdicts(result: dict) -> list[str]:
+    by = {(r["kind"], r["context"], r["precision"]): r for r in result["rows"]}
+    contexts = sorted({r["context"] for r in result["rows"]})
+    precisions = sorted({r["precision"] for r in result["rows"]}, key=PRECISIONS.index)
+    out = []
+
+    def verdict(ok):
+        return "met" if ok else "MISSED"
+
+    for p in precisions:
+        for context in contexts:
+            need = 1.0 if context <= 20 else 2.0
+            ratio = by[("drwkv6", context, p)]["updates_per_s"] / by[("dt", context, p)]["updates_per_s"]
+            out.append(f"{p} K={context}: drwkv6 / dt = {ratio:.2f}x (target >= {need:.0f}x): {verdict(ratio >= need)}")
+    if "bf16" in precisions and "fp32" in precisions:
+        for context in contexts:
+            for kind in KINDS:
+                s = by[(kind, context, "bf16")]["updates_per_s"] / by[(kind, context, "fp32")]["updates_per_s"]
+                out.append(f"K={context} {kind}: bf16 speed-up {s:.2f}x (target >= 1.5x): {verdict(s >= 1.5)}")
+    if "fp32" in precisions and 20 in contexts:
+        for kind in ("dt", "drwkv6"):
+            share = by[(kind, 20, "fp32")]["floor_share"]
+            out.append(f"fp32 K=20 {kind}: {100 * share:.0f}% of its matmul floor (target >= 50%): "
+                       f"{verdict(share >= 0.5)}")
+    return out
+
+
+def profile_table(profiles: dict) -> str:
+    groups = sorted({g for p in profiles.values() for g in p}, key=lambda g: -max(p.get(g, 0) for p in profiles.values()))
+    names = list(profiles)
+    lines = ["| op group (self CPU ms per update) | " + " | ".join(names) + " |",
+             "|---|" + "---|" * len(names)]
+    for g in groups:
+        cells = []
+        for n in names:
+            total = sum(profiles[n].values())
+            ms = profiles[n].get(g, 0.0)
+            cells.append(f"{ms:.0f} ({100 * ms / total:.0f}%)")
+        lines.append(f"| {g} | " + " | ".join(cells) + " |")
+    lines.append("| total | " + " | ".join(f"{sum(profiles[n].values()):.0f}" for n in names) + " |")
     return "\n".join(lines)
 
 
@@ -99,29 +258,34 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--precisions", nargs="+", choices=PRECISIONS, default=list(PRECISIONS))
+    parser.add_argument("--profile", action="store_true", help="also profile DT and DRWKV6 at the first K")
     args = parser.parse_args()
-    rows = measure(tuple(args.contexts), args.batch, args.rounds, threads=args.threads)
+    result = measure(tuple(args.contexts), args.batch, args.rounds, threads=args.threads,
+                     precisions=tuple(args.precisions))
+    text = table(result) + "\n\n" + "\n".join(f"- {v}" for v in verdicts(result))
+    if args.profile:
+        profiles = {f"{kind} {p} K={args.contexts[0]}": profile(kind, args.contexts[0], args.batch, p, args.threads)
+                    for kind in ("dt", "drwkv6") for p in args.precisions}
+        result["profiles"] = profiles
+        text += "\n\n" + profile_table(profiles)
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "train_throughput.json").write_text(json.dumps(rows, indent=2))
-    text = table(rows)
+    (RESULTS / "train_throughput.json").write_text(json.dumps(result, indent=2))
     (RESULTS / "train_throughput.md").write_text(text + "\n")
     print(text)
-    for context in sorted({r["context"] for r in rows}):
-        by = {r["kind"]: r["updates_per_s"] for r in rows if r["context"] == context}
-        need = 1.0 if context <= 20 else 2.0
-        verdict = "met" if by["drwkv6"] >= need * by["dt"] else "MISSED"
-        print(f"K={context}: drwkv6 / dt = {by['drwkv6'] / by['dt']:.2f}x (target >= {need:.0f}x): {verdict}")
 
 
 # --- pytest-benchmark entry points -------------------------------------------------------------------
+@pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("context", [20, 200])
 @pytest.mark.parametrize("kind", KINDS)
-def test_update_throughput(benchmark, kind, context):
-    updater = Updater(kind, context, 64)
+def test_update_throughput(benchmark, kind, context, precision):
+    updater = Updater(kind, context, 64, precision)
     updater()
     loss = benchmark.pedantic(updater, rounds=5, iterations=2)
     assert np.isfinite(loss)
     benchmark.extra_info["updates_per_s"] = 1.0 / benchmark.stats["median"]
+    benchmark.extra_info["gflop_per_update"] = updater.flops() / 1e9
 
 
 if __name__ == "__main__":
