@@ -35,11 +35,10 @@ import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from drwkv.mixed_precision import PRECISIONS, autocast_context, bf16_hardware
+from drwkv.mixed_precision import PRECISIONS, bf16_hardware
 from drwkv.models import make_model
-from drwkv.training.allocator import keep_freed_memory
 from drwkv.training.segments import Batch
-from drwkv.training.trainer import make_optimizer, masked_action_loss
+from drwkv.training.trainer import Trainer
 
 KINDS = ("dt", "drwkv4", "drwkv5", "drwkv6")
 STATE_DIM, ACT_DIM = 17, 6
@@ -57,26 +56,17 @@ def synthetic_batch(batch: int, context: int, seed: int = 0) -> Batch:
 
 
 class Updater:
-    """The trainer's update on a fixed batch (data sampling is not what is being measured)."""
+    """The Trainer's update on a fixed batch (data sampling is not what is being measured)."""
 
     def __init__(self, kind: str, context: int, batch: int, precision: str = "fp32"):
-        keep_freed_memory()  # as the Trainer does
         torch.manual_seed(0)
-        self.precision = precision
-        self.model = make_model(kind, STATE_DIM, ACT_DIM, context_len=context, max_ep_len=1000).train()
-        self.optimizer = make_optimizer(self.model, 1e-4, 1e-4, (0.9, 0.999))
+        model = make_model(kind, STATE_DIM, ACT_DIM, context_len=context, max_ep_len=1000)
+        self.trainer = Trainer(model, None, batch_size=batch, learning_rate=1e-4, weight_decay=1e-4,
+                               betas=(0.9, 0.999), warmup_steps=0, grad_clip=0.25, seed=0, precision=precision)
         self.batch = synthetic_batch(batch, context)
 
     def __call__(self) -> float:
-        b = self.batch
-        with autocast_context(self.precision):
-            predicted = self.model(b.states, b.actions, b.returns_to_go, b.timesteps, padding_mask=b.padding_mask)
-            loss = masked_action_loss(predicted, b.actions, b.padding_mask)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.model.parameters(), 0.25)
-        self.optimizer.step()
-        return float(loss.detach())
+        return self.trainer.update(self.batch)
 
     def flops(self) -> int:
         with FlopCounterMode(display=False) as counter:

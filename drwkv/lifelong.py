@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drwkv.mixed_precision import check_precision
 from drwkv.models.config import KINDS
 from drwkv.training.assembly import assemble_run
 from drwkv.training.config import DCLAW_EVAL_NOISE, check_dclaw_eval_noise, config_from_args
@@ -67,6 +68,7 @@ class LifelongConfig:
     betas: tuple[float, float] = (0.9, 0.999)
     warmup_steps: int = 100
     grad_clip: float = 0.25
+    precision: str = "fp32"  # "bf16": forward under CPU autocast (drwkv.mixed_precision)
     reward_scale: float = 0.01
     reset_optimizer: bool = True  # a fresh AdamW and warmup per task, as the published code did
     # --- evaluation and run --------------------------------------------------------------------------
@@ -95,6 +97,7 @@ class LifelongConfig:
         if self.datasets and len(self.datasets) != len(self.tasks):
             raise ValueError(f"give one dataset per task: {len(self.tasks)} tasks, {len(self.datasets)} datasets")
         check_dclaw_eval_noise(self.dclaw_eval_noise)
+        check_precision(self.precision)
         if not 0.0 <= self.replay_fraction < 1.0:
             raise ValueError(f"replay_fraction must be in [0, 1), got {self.replay_fraction}")
         for name in ("updates_per_task", "batch_size", "eval_episodes", "replay_capacity", "dataset_episodes"):

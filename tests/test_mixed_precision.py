@@ -17,7 +17,9 @@ from drwkv.mixed_precision import autocast_context, bf16_hardware, check_precisi
 from drwkv.models import make_model
 from drwkv.models.config import KINDS
 from drwkv.token_mix import token_mix
-from drwkv.training.trainer import make_optimizer, masked_action_loss
+from drwkv.training.config import TrainConfig, config_from_args
+from drwkv.training.segments import Batch
+from drwkv.training.trainer import Trainer, masked_action_loss
 
 BF16 = torch.bfloat16
 RAW = torch.ops.drwkv
@@ -171,21 +173,12 @@ def test_bf16_forward_and_backward_match_float32(kind):
 
 
 def test_bf16_training_tracks_float32():
-    """60 AdamW updates on one fixed regression problem, from the same initialisation."""
+    """60 Trainer updates (AdamW, clipping, warmup) on four fixed batches, from the same initialisation."""
     curves = {}
     for precision in ("fp32", "bf16"):
-        model = small_model("drwkv6")
-        optimizer = make_optimizer(model, 1e-3, 1e-4, (0.9, 0.999))
-        losses = []
-        for step in range(60):
-            states, actions, rtg, timesteps, mask = batch(seed=step % 4)
-            with autocast_context(precision):
-                loss = masked_action_loss(model(states, actions, rtg, timesteps, padding_mask=mask), actions, mask)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            losses.append(loss.item())
-        curves[precision] = losses
+        trainer = Trainer(small_model("drwkv6"), None, batch_size=8, learning_rate=1e-3, weight_decay=1e-4,
+                          betas=(0.9, 0.999), warmup_steps=5, grad_clip=0.25, seed=0, precision=precision)
+        curves[precision] = [trainer.update(Batch(*batch(seed=step % 4))) for step in range(60)]
     first = {p: sum(c[:5]) / 5 for p, c in curves.items()}
     last = {p: sum(c[-20:]) / 20 for p, c in curves.items()}
     assert last["fp32"] < 0.5 * first["fp32"] and last["bf16"] < 0.5 * first["bf16"]
@@ -202,6 +195,18 @@ def test_precision_names():
         check_precision("fp16")
     with pytest.raises(ValueError, match="precision must be one of"):
         autocast_context("half")
+
+
+def test_precision_flag_of_train_and_lifelong():
+    from drwkv.lifelong import PRESETS as LIFELONG_PRESETS, LifelongConfig
+
+    assert TrainConfig().precision == "fp32"
+    assert config_from_args(["--precision", "bf16"]).precision == "bf16"
+    assert config_from_args(["--precision", "bf16"], "", LifelongConfig, LIFELONG_PRESETS).precision == "bf16"
+    with pytest.raises(ValueError, match="precision must be one of"):
+        TrainConfig(precision="fp16")
+    with pytest.raises(ValueError, match="precision must be one of"):
+        LifelongConfig(precision="float16")
 
 
 def test_slow_bf16_warning_once(monkeypatch, recwarn):

@@ -40,6 +40,7 @@ class RunSettings(Protocol):
     betas: tuple[float, float]
     warmup_steps: int
     grad_clip: float
+    precision: str
     seed: int
 
 
@@ -108,5 +109,5 @@ def assemble_run(config: RunSettings, dataset_names: Sequence[str],
     model = make_model(config.kind, obs_dim, act_dim, **model_kwargs(config))
     trainer = Trainer(model, samplers[0], batch_size=config.batch_size, learning_rate=config.learning_rate,
                       weight_decay=config.weight_decay, betas=config.betas, warmup_steps=config.warmup_steps,
-                      grad_clip=config.grad_clip, seed=config.seed)
+                      grad_clip=config.grad_clip, seed=config.seed, precision=config.precision)
     return AssembledRun(datasets, normalizers, samplers, trainer)

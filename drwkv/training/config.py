@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from drwkv.mixed_precision import check_precision
 from drwkv.models.config import KINDS
 from drwkv.models.decision import WEIGHT_DECAY_SCOPES
 
@@ -106,6 +107,7 @@ def check_learning_settings(config) -> None:
     if len(config.betas) != 2 or not all(0.0 <= b < 1.0 for b in config.betas):
         raise ValueError(f"betas must be two numbers in [0, 1), got {config.betas}")
     check_dclaw_eval_noise(config.dclaw_eval_noise)
+    check_precision(config.precision)
 
 
 @dataclass
@@ -136,6 +138,7 @@ class TrainConfig:
     betas: tuple[float, float] = (0.9, 0.999)
     warmup_steps: int = 100  # linear learning-rate warmup, then constant (CORL)
     grad_clip: float = 0.25
+    precision: str = "fp32"  # "bf16": forward under CPU autocast (drwkv.mixed_precision); fast with AMX/AVX512-BF16
     loss_normalization: str = "real-steps"  # the action MSE's mean: over "real-steps", or "all-slots" (CORL)
     # Truncated BPTT (DRWKV only): each batch row walks its own episode in consecutive segments, starting
     # each from the previous segment's detached final state (drwkv.training.segments.EpisodeLanes).

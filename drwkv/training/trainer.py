@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from drwkv.mixed_precision import autocast_context, warn_if_bf16_slow
 from drwkv.training.allocator import keep_freed_memory
 from drwkv.training.segments import Batch, SegmentSampler
 
@@ -63,12 +64,14 @@ class TrainerState:
 class Trainer:
     def __init__(self, model: torch.nn.Module, sampler: SegmentSampler, *, batch_size: int,
                  learning_rate: float, weight_decay: float, betas: tuple[float, float], warmup_steps: int,
-                 grad_clip: float, seed: int):
+                 grad_clip: float, seed: int, precision: str = "fp32"):
         keep_freed_memory()  # updates reuse their activations' memory instead of page-faulting it anew
         self.model = model
         self.sampler = sampler
         self.batch_size = batch_size
         self.grad_clip = grad_clip
+        warn_if_bf16_slow(precision)  # at start-up, once per process
+        self.precision = precision  # "bf16": the forward and loss run under CPU autocast
         self.optimizer = make_optimizer(model, learning_rate, weight_decay, betas)
         self.scheduler = warmup_schedule(self.optimizer, warmup_steps)
         self.rng = np.random.default_rng(seed)
@@ -78,9 +81,10 @@ class Trainer:
 
     # --- one update ----------------------------------------------------------------------------------
     def loss(self, batch: Batch) -> torch.Tensor:
-        predicted = self.model(batch.states, batch.actions, batch.returns_to_go, batch.timesteps,
-                               padding_mask=batch.padding_mask)
-        return masked_action_loss(predicted, batch.actions, batch.padding_mask)
+        with autocast_context(self.precision):  # the backward runs outside it, as torch.autocast asks
+            predicted = self.model(batch.states, batch.actions, batch.returns_to_go, batch.timesteps,
+                                   padding_mask=batch.padding_mask)
+            return masked_action_loss(predicted, batch.actions, batch.padding_mask)
 
     def update(self, batch: Batch | None = None) -> float:
         """One AdamW step on ``batch`` (drawn from the sampler if not given); returns the loss."""
