@@ -1,11 +1,14 @@
-"""Builds drwkv's C++ WKV kernels against the installed torch.
+"""Builds drwkv's C++ WKV kernels against torch.
 
-Install with ``pip install --no-build-isolation -e .`` after ``pip install -r requirements.txt``:
-the extension must be compiled against the very torch that will load it, so we build in the user's
-environment rather than in an isolated one (which would fetch a different torch).
+``pip install -e .`` (after ``pip install -r requirements.txt``) builds in an isolated environment that
+holds the build requirements of pyproject.toml: the same pinned torch as requirements.txt, cmeel-eigen,
+ninja and setuptools. ``pip install --no-build-isolation -e .`` builds against the torch already
+installed instead: faster, and what to use with any other torch (the extension must be compiled against
+the torch that loads it).
 """
 import glob
 import os
+import sys
 import sysconfig
 
 from setuptools import find_packages, setup
@@ -13,8 +16,10 @@ from torch.utils.cpp_extension import BuildExtension, CppExtension
 
 
 def eigen_include_dir() -> str:
-    """Eigen's headers come from the cmeel-eigen wheel (site-packages/cmeel.prefix/include/eigen3)."""
+    """Eigen's headers come from the cmeel-eigen wheel (<site-packages>/cmeel.prefix/include/eigen3), which
+    is in the isolated build environment's site-packages (on sys.path) or in the user's environment."""
     candidates = [os.environ.get("EIGEN_INCLUDE_DIR", "")]
+    candidates += [os.path.join(p, "cmeel.prefix", "include", "eigen3") for p in sys.path if p]
     for key in ("purelib", "platlib"):
         candidates.append(os.path.join(sysconfig.get_paths()[key], "cmeel.prefix", "include", "eigen3"))
     candidates.append("/usr/include/eigen3")
@@ -25,6 +30,12 @@ def eigen_include_dir() -> str:
         "Eigen headers not found: `pip install cmeel-eigen` (it is in requirements.txt) "
         "or set EIGEN_INCLUDE_DIR to a folder containing Eigen/Core."
     )
+
+
+def requirements() -> list[str]:
+    """The runtime requirements: requirements.txt's lines, one list for `pip install -r` and the package."""
+    with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "requirements.txt")) as f:
+        return [line for line in (raw.split("#")[0].strip() for raw in f) if line]
 
 
 # -march=native: the kernels are built on the machine that runs them (pip install -e .).
@@ -51,5 +62,6 @@ setup(
         )
     ],
     cmdclass={"build_ext": BuildExtension},
+    install_requires=requirements(),
     python_requires=">=3.10",
 )

@@ -5,6 +5,6 @@ except ImportError as error:  # pragma: no cover - exercised only on a broken in
     raise ImportError(
         "drwkv's C++ extension (drwkv._C) is not built or does not match the installed torch "
         f"({error}). Build it from the repository root with:\n"
-        "    pip install -r requirements.txt && pip install --no-build-isolation -e .\n"
+        "    pip install -r requirements.txt && pip install -e .\n"
         "(rebuild after changing torch or editing csrc/)."
     ) from error
