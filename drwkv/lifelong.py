@@ -4,13 +4,16 @@ Strategies, all in this one runner and all on the single-task trainer's machiner
 - ``replay``: experience replay, mixing ``replay_fraction`` of every batch from a buffer
   (``--replay-policy fifo`` as the paper describes it, ``per-task-fifo`` as its code did, ``reservoir``);
 - ``finetune``: sequential training with no replay (the forgetting lower bound);
-- ``multitask``: every stage trains on all tasks' data at once (the upper bound);
+- ``multitask``: one joint run on all tasks' data (the ceiling, as LIBERO's multitask reference): one
+  optimiser and warmup for the whole run, the same total number of updates as the sequential strategies,
+  evaluated at the same update counts (the stage boundaries);
 - ``ewc``: elastic weight consolidation.
 
 After each task the model is evaluated on every task (``eval_episodes`` seeded episodes each), giving
 the score and success matrices (row: after the i-th task of the order; column: task), the paper's J_LRL
 per stage and LIBERO's transfer metrics. ``--out DIR`` gets results.json, success_matrix.png and
-j_lrl.png; a run resumes from the last finished task.
+j_lrl.png; a run resumes from the last finished task. ``--preset paper`` is the published lifelong
+protocol (see PRESETS); ``--eval-mode window|recurrent`` chooses how DRWKV acts at evaluation.
 """
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ import numpy as np
 from drwkv.mixed_precision import check_precision
 from drwkv.models.config import KINDS
 from drwkv.training.assembly import assemble_run
-from drwkv.training.config import DCLAW_EVAL_NOISE, check_dclaw_eval_noise, config_from_args
+from drwkv.training.config import DCLAW_EVAL_NOISE, check_dclaw_eval_noise, check_recipe, config_from_args
 from drwkv.training.evaluation import eval_env_kwargs, evaluate
 from drwkv.training.ewc import EWC
 from drwkv.training.lifelong_metrics import j_lrl, transfer_metrics
@@ -52,6 +55,8 @@ class LifelongConfig:
     n_heads: int = 1
     head_size: int = 64
     dropout: float = 0.1
+    rwkv_dropout: float | None = None  # the RWKV blocks' residual dropout; None = dropout
+    ffn_ratio: float | None = None  # RWKV channel-mix hidden / C; None = 4 (v4), 3.5 (v5, v6)
     context_len: int = 20
     max_ep_len: int = 1000
     # --- learning ------------------------------------------------------------------------------------
@@ -69,10 +74,15 @@ class LifelongConfig:
     warmup_steps: int = 100
     grad_clip: float = 0.25
     precision: str = "fp32"  # "bf16": forward under CPU autocast (drwkv.mixed_precision)
+    weight_decay_scope: str = "matrices"  # or "all" (CORL, the published code's optimiser)
+    loss_normalization: str = "real-steps"  # or "all-slots" (CORL)
+    state_carry: bool = False  # single-task only (drwkv.train); kept so the shared recipe checks apply
     reward_scale: float = 0.01
-    reset_optimizer: bool = True  # a fresh AdamW and warmup per task, as the published code did
+    reset_optimizer: bool = True  # a fresh AdamW and warmup per task, as the published code did (not multitask)
     # --- evaluation and run --------------------------------------------------------------------------
     eval_episodes: int = 10
+    eval_mode: str | None = None  # "recurrent" or "window"; None: window for dt, recurrent for drwkv
+    target_return: float | None = None  # the return every task is conditioned on; None: each dataset's best
     eval_seed: int = 1_000_000
     dclaw_eval_noise: float = DCLAW_EVAL_NOISE  # radians of finger reset noise at evaluation (0: the exact task)
     seed: int = 0
@@ -98,6 +108,10 @@ class LifelongConfig:
             raise ValueError(f"give one dataset per task: {len(self.tasks)} tasks, {len(self.datasets)} datasets")
         check_dclaw_eval_noise(self.dclaw_eval_noise)
         check_precision(self.precision)
+        check_recipe(self)
+        if self.state_carry:
+            raise ValueError("state_carry is for single-task training (drwkv.train): lifelong batches mix "
+                             "tasks and replayed segments, which have no episode lanes to walk")
         if not 0.0 <= self.replay_fraction < 1.0:
             raise ValueError(f"replay_fraction must be in [0, 1), got {self.replay_fraction}")
         for name in ("updates_per_task", "batch_size", "eval_episodes", "replay_capacity", "dataset_episodes"):
@@ -114,8 +128,25 @@ class LifelongConfig:
         return self.datasets or tuple(f"dclaw-T{t}-expert" for t in self.tasks)
 
 
-PRESETS = {"default": {}, "smoke": dict(tasks=(0, 1, 2), updates_per_task=50, eval_episodes=2, embed_dim=32,
-                                         n_layers=1, head_size=16, dataset_episodes=20)}
+PRESETS = {
+    "default": {},
+    "smoke": dict(tasks=(0, 1, 2), updates_per_task=50, eval_episodes=2, embed_dim=32, n_layers=1, head_size=16,
+                  dataset_episodes=20),
+    # The published lifelong code, for a user with the compute (10 tasks x 10,000 updates of 12 layers):
+    # 12 layers, lr 1e-4, warmup 1,000 and a fresh AdamW per task; batches of 64 fresh segments plus
+    # 32 // k from each of the k tasks seen (current included, without replacement) out of a per-task FIFO
+    # of 10,000 20-step segments filled with every update's fresh segments; per-task state normalisation
+    # (also on that task's evaluation env); reward scale 1 and target return 12 for every valve; one
+    # deterministic episode per valve after each task, acting by the 20-step window re-run; datasets of
+    # 10,000 trajectories per task. Its RWKV blocks: no residual dropout, a 4C channel mix, CORL's loss
+    # and optimiser. The reported score is results.json's mean_return_all_tasks.
+    "paper": dict(n_layers=12, embed_dim=128, head_size=64, learning_rate=1e-4, warmup_steps=1_000,
+                  updates_per_task=10_000, reset_optimizer=True, strategy="replay", replay_policy="per-task-fifo",
+                  replay_capacity=10_000, batch_size=96, replay_fraction=1 / 3, normalization="per-task",
+                  reward_scale=1.0, target_return=12.0, eval_episodes=1, dclaw_eval_noise=0.0, eval_mode="window",
+                  rwkv_dropout=0.0, ffn_ratio=4.0, loss_normalization="all-slots", weight_decay_scope="all",
+                  dataset_episodes=10_000),
+}
 
 
 class LifelongRun:
@@ -124,8 +155,9 @@ class LifelongRun:
         parts = assemble_run(c, c.dataset_names(), c.normalization)
         self.datasets, self.normalizers, self.samplers = parts.datasets, parts.normalizers, parts.samplers
         self.trainer = parts.trainer
-        # The return each task is conditioned on at evaluation: its dataset's best episode.
-        self.targets = [float(d.episode_returns.max()) for d in self.datasets]
+        # The return each task is conditioned on at evaluation: its dataset's best episode, or one for all.
+        self.targets = [float(d.episode_returns.max()) if c.target_return is None else float(c.target_return)
+                        for d in self.datasets]
         self.env_ids = [d.metadata.env_id for d in self.datasets]
         model = self.trainer.model
         self.buffer = ReplayBuffer(c.replay_policy, c.replay_capacity)
@@ -166,7 +198,7 @@ class LifelongRun:
         for j in range(len(c.tasks)):
             result = evaluate(self.trainer.model, self.env_ids[j], self.normalizers[j], c.reward_scale,
                               self.targets[j], c.eval_episodes, c.eval_seed,
-                              eval_env_kwargs(self.env_ids[j], c.dclaw_eval_noise))
+                              eval_env_kwargs(self.env_ids[j], c.dclaw_eval_noise), c.eval_mode)
             self.returns[stage, j] = result.return_mean
             if result.successes is None:
                 raise ValueError(f"environment {self.env_ids[j]} reports no success; lifelong scores need it")
@@ -204,6 +236,8 @@ class LifelongRun:
             "success_matrix": success.tolist(),
             "j_lrl": j_lrl(success) if done else [],
             "mean_success_all_tasks": [float(row.mean()) for row in success],
+            # the published lifelong score: the mean raw return over every task, learned or not
+            "mean_return_all_tasks": [float(row.mean()) for row in returns],
             "transfer": transfer_metrics(success[:, :done]) if done else None,
             "train_time_s": round(self.trainer.state.elapsed_s, 2),
             "eval_time_s": round(self.eval_seconds, 2),
@@ -249,7 +283,8 @@ class LifelongRun:
             self.load(out)
             print(f"resuming {out} after {self.stages_done} of {len(c.tasks)} tasks", file=sys.stderr)
         for stage in range(self.stages_done, len(c.tasks)):
-            if c.reset_optimizer:
+            # The multitask ceiling is one joint run: one optimiser and warmup, whatever the stage.
+            if c.reset_optimizer and (c.strategy != "multitask" or stage == 0):
                 trainer.reset_optimizer(c.learning_rate, c.weight_decay, c.betas, c.warmup_steps)
             trainer.train((stage + 1) * c.updates_per_task, next_batch=lambda: self.next_batch(stage),
                           progress=c.progress, description=f"task {stage + 1}/{len(c.tasks)} (T{c.tasks[stage]})")

@@ -20,7 +20,7 @@ import numpy as np
 from drwkv.datasets import TrajectoryDataset
 from drwkv.training.assembly import assemble_run
 from drwkv.training.config import CORL_TARGET_RETURNS, TrainConfig, config_from_args
-from drwkv.training.evaluation import EvalResult, eval_env_kwargs, evaluate
+from drwkv.training.evaluation import EvalResult, eval_env_kwargs, evaluate, resolve_eval_mode
 from drwkv.training.run_dir import CsvLog, check_resumable, finite_or_none, plot_curves, write_json
 from drwkv.training.segments import StateNormalizer
 from drwkv.training.trainer import CHECKPOINT_NAME, Trainer
@@ -96,13 +96,17 @@ def run(config: TrainConfig) -> dict:
             writer.add_scalar("train/loss", loss, step)
             writer.add_scalar("train/lr", lr, step)
 
+    policy_time = [0.0, 0]  # seconds in the policy and batched steps, over this session's evaluations
+
     def evaluate_all(step: int) -> list[dict]:
         rows = []
         for target in run_.target_returns:
             result = evaluate(trainer.model, dataset.metadata.env_id, run_.normalizer, config.reward_scale,
                               target, config.eval_episodes, config.eval_seed,
-                              eval_env_kwargs(dataset.metadata.env_id, config.dclaw_eval_noise))
+                              eval_env_kwargs(dataset.metadata.env_id, config.dclaw_eval_noise), config.eval_mode)
             row = _eval_row(step, result, dataset)
+            policy_time[0] += result.policy_seconds
+            policy_time[1] += result.policy_calls
             eval_log.append(row)
             rows.append(row)
             if writer:
@@ -142,6 +146,9 @@ def run(config: TrainConfig) -> dict:
         "normalized_score": finite_or_none(primary["normalized_score"]),
         "normalized_score_std": finite_or_none(primary["normalized_std"]),
         "success_rate": primary["success_rate"],
+        "eval_mode": resolve_eval_mode(config.kind, config.eval_mode),
+        # per batched evaluation step (every running episode acts once), this session's evaluations
+        "policy_ms_per_step": round(1000 * policy_time[0] / max(policy_time[1], 1), 4),
         "per_target": final,
         "train_time_s": round(trainer.state.elapsed_s, 2),
         "wall_time_s": round(earlier_wall_s + time.perf_counter() - start, 2),  # all sessions of the run

@@ -170,3 +170,111 @@ def test_episode_lanes_walk_whole_episodes_in_consecutive_segments():
     assert torch.equal(first[0].states, second[0].states) and np.array_equal(first[1], second[1])
     with pytest.raises(ValueError, match="do not fit this sampler"):
         EpisodeLanes(sampler, batch_size=4, rng=rng).load_state_dict(saved)
+
+
+# --- wired into the trainer, drwkv.train and drwkv.lifelong -------------------------------------------
+def test_loss_normalization_real_steps_or_corl_all_slots():
+    from drwkv.training.trainer import masked_action_loss
+
+    pred, target = torch.zeros(1, 4, 2), torch.ones(1, 4, 2)
+    target[0, 3] = 100.0  # padded
+    mask = torch.tensor([[True, True, True, False]])
+    assert masked_action_loss(pred, target, mask).item() == pytest.approx(1.0)
+    assert masked_action_loss(pred, target, mask, "all-slots").item() == pytest.approx(0.75)  # 3 of 4 slots
+
+
+@pytest.fixture(scope="module")
+def dataset_file(tmp_path_factory):
+    from drwkv.datasets import write_d4rl
+    from tests.datagen import synthetic_dataset
+
+    path = tmp_path_factory.mktemp("data") / "synthetic.hdf5"
+    write_d4rl(synthetic_dataset(length=30), path)
+    return path
+
+
+def carry_args(dataset, out, **extra):
+    settings = dict(dataset=dataset, out=out, kind="drwkv6", embed_dim=16, n_layers=1, head_size=8, batch_size=4,
+                    context_len=8, updates=12, warmup_steps=3, eval_every=0, eval_episodes=2, checkpoint_every=4,
+                    log_every=2, progress="false", tensorboard="false", state_carry="true")
+    settings.update(extra)
+    return [a for k, v in settings.items() for a in (f"--{k.replace('_', '-')}", str(v))]
+
+
+def test_state_carry_run_resumes_bit_exactly_and_refuses_another_setting(dataset_file, tmp_path):
+    import json
+
+    from drwkv.train import main as train_main
+    from drwkv.train import run
+    from drwkv.training.config import config_from_args
+
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    assert train_main(carry_args(dataset_file, straight, eval_mode="window")) == 0
+    assert train_main(carry_args(dataset_file, resumed, updates=6, eval_mode="window")) == 0
+    config = json.loads((resumed / "config.json").read_text())
+    config["updates"] = 12
+    (resumed / "config.json").write_text(json.dumps(config))
+    assert train_main(carry_args(dataset_file, resumed, eval_mode="window")) == 0
+    a = torch.load(straight / "checkpoint.pt", weights_only=False)
+    b = torch.load(resumed / "checkpoint.pt", weights_only=False)
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
+    assert a["state_carry"]["lanes"] == b["state_carry"]["lanes"]
+    summary = json.loads((straight / "summary.json").read_text())
+    assert summary["eval_mode"] == "window" and summary["policy_ms_per_step"] > 0
+    # the carried training differs from random segments on the same seed
+    plain = tmp_path / "plain"
+    assert train_main(carry_args(dataset_file, plain, state_carry="false", eval_mode="window")) == 0
+    c = torch.load(plain / "checkpoint.pt", weights_only=False)
+    assert c["state_carry"] is None and not all(torch.equal(a["model"][k], c["model"][k]) for k in a["model"])
+    with pytest.raises(ValueError, match="other settings.*state_carry"):
+        run(config_from_args(carry_args(dataset_file, straight, state_carry="false", eval_mode="window")))
+
+
+def test_trainer_refuses_a_checkpoint_of_the_other_state_carry_setting(dataset_file, tmp_path):
+    from drwkv.train import main as train_main
+    from drwkv.train import prepare
+    from drwkv.training.config import config_from_args
+    from drwkv.training.trainer import CheckpointError
+
+    out = tmp_path / "run"
+    assert train_main(carry_args(dataset_file, out, updates=4)) == 0
+    trainer = prepare(config_from_args(carry_args(dataset_file, tmp_path / "other", state_carry="false"))).trainer
+    with pytest.raises(CheckpointError, match="trained with state carry; it cannot resume without it"):
+        trainer.load_checkpoint(out / "checkpoint.pt")
+
+
+def test_dt_with_state_carry_or_recurrent_evaluation_is_refused_on_the_command_line(dataset_file, tmp_path, capsys):
+    from drwkv.train import main as train_main
+
+    assert train_main(carry_args(dataset_file, tmp_path / "a", kind="dt")) == 2
+    assert "state_carry needs a recurrent model" in capsys.readouterr().err
+    assert train_main(carry_args(dataset_file, tmp_path / "b", kind="dt", state_carry="false",
+                                 eval_mode="recurrent")) == 2
+    assert "eval_mode 'recurrent' needs a recurrent model" in capsys.readouterr().err
+
+
+def test_lifelong_paper_preset_and_the_multitask_ceiling_keeps_one_optimiser(tmp_path):
+    from drwkv.datasets import write_d4rl
+    from drwkv.lifelong import PRESETS, LifelongConfig, LifelongRun
+    from tests.datagen import synthetic_dataset
+
+    paper = LifelongConfig(**PRESETS["paper"])
+    assert (paper.n_layers, paper.learning_rate, paper.warmup_steps, paper.updates_per_task) == (12, 1e-4, 1000, 10_000)
+    assert (paper.replay_policy, paper.replay_capacity, paper.normalization, paper.reward_scale) == (
+        "per-task-fifo", 10_000, "per-task", 1.0)
+    assert round(paper.batch_size * paper.replay_fraction) == 32 and paper.batch_size - 32 == 64
+    assert (paper.target_return, paper.eval_episodes, paper.dclaw_eval_noise, paper.eval_mode) == (12.0, 1, 0.0, "window")
+    with pytest.raises(ValueError, match="state_carry is for single-task training"):
+        LifelongConfig(state_carry=True)
+    paths = []
+    for t in range(2):
+        paths.append(str(tmp_path / f"T{t}.hdf5"))
+        write_d4rl(synthetic_dataset(episodes=3, seed=t, env_id=f"drwkv/DClawTurnFixed-T{t}-v1"), paths[-1])
+    config = LifelongConfig(tasks=(0, 1), datasets=tuple(paths), kind="drwkv6", embed_dim=16, n_layers=1,
+                            head_size=8, updates_per_task=4, batch_size=4, warmup_steps=6, eval_episodes=1,
+                            strategy="multitask", eval_mode="window", target_return=12.0,
+                            out=str(tmp_path / "mt"), progress=False)
+    run = LifelongRun(config)
+    results = run.run()
+    assert run.trainer.scheduler.last_epoch == 8  # one warmup schedule over both stages, not two
+    assert results["target_returns"] == [12.0, 12.0] and len(results["mean_return_all_tasks"]) == 2

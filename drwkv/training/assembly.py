@@ -42,6 +42,9 @@ class RunSettings(Protocol):
     grad_clip: float
     precision: str
     seed: int
+    loss_normalization: str
+    weight_decay_scope: str
+    state_carry: bool
 
 
 @dataclass
@@ -109,5 +112,7 @@ def assemble_run(config: RunSettings, dataset_names: Sequence[str],
     model = make_model(config.kind, obs_dim, act_dim, **model_kwargs(config))
     trainer = Trainer(model, samplers[0], batch_size=config.batch_size, learning_rate=config.learning_rate,
                       weight_decay=config.weight_decay, betas=config.betas, warmup_steps=config.warmup_steps,
-                      grad_clip=config.grad_clip, seed=config.seed, precision=config.precision)
+                      grad_clip=config.grad_clip, seed=config.seed, precision=config.precision,
+                      loss_normalization=config.loss_normalization, weight_decay_scope=config.weight_decay_scope,
+                      state_carry=config.state_carry)
     return AssembledRun(datasets, normalizers, samplers, trainer)

@@ -7,7 +7,8 @@ checkpointing with its own data mixing.
 
 Reproducibility: the model is initialised from ``seed``, batches come from a numpy generator seeded
 with ``seed``, dropout from torch's generator; all three generators are saved in every checkpoint,
-so a run interrupted and resumed gives the same weights as one that was not.
+so a run interrupted and resumed gives the same weights as one that was not. With ``state_carry``
+(truncated BPTT, DRWKV only) the episode lanes and the carried states are saved too.
 """
 from __future__ import annotations
 
@@ -21,28 +22,29 @@ import torch
 from tqdm import tqdm
 
 from drwkv.mixed_precision import autocast_context, warn_if_bf16_slow
+from drwkv.models.decision import weight_decay_groups
 from drwkv.training.allocator import keep_freed_memory
-from drwkv.training.segments import Batch, SegmentSampler
+from drwkv.training.segments import Batch, EpisodeLanes, SegmentSampler
 
 CHECKPOINT_NAME = "checkpoint.pt"
 
 
-def masked_action_loss(predicted: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean squared error over the real (unpadded) steps only."""
+def masked_action_loss(predicted: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
+                       normalization: str = "real-steps") -> torch.Tensor:
+    """Squared error of the real (unpadded) steps, averaged over the real steps (``real-steps``) or over
+    every slot of the batch, padding included as zeros (``all-slots``: CORL's ``(loss * mask).mean()``,
+    which shrinks the gradient of batches with much padding)."""
     weights = mask.to(predicted.dtype).unsqueeze(-1)
-    return ((predicted - target).square() * weights).sum() / (weights.sum() * predicted.shape[-1]).clamp(min=1)
+    squared = (predicted - target).square() * weights
+    if normalization == "all-slots":
+        return squared.mean()
+    return squared.sum() / (weights.sum() * predicted.shape[-1]).clamp(min=1)
 
 
 def make_optimizer(model: torch.nn.Module, learning_rate: float, weight_decay: float,
-                   betas: tuple[float, float]) -> torch.optim.AdamW:
-    """AdamW with weight decay on matrices only (not on biases, norms, embeddings of one vector, decays)."""
-    decay, no_decay = [], []
-    for name, param in model.named_parameters():
-        if not param.requires_grad:
-            continue
-        (decay if param.dim() >= 2 and "timestep" not in name else no_decay).append(param)
-    groups = [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
-    return torch.optim.AdamW(groups, lr=learning_rate, betas=betas)
+                   betas: tuple[float, float], scope: str = "matrices") -> torch.optim.AdamW:
+    """AdamW with weight decay on the parameters ``scope`` names (see ``weight_decay_groups``)."""
+    return torch.optim.AdamW(weight_decay_groups(model, weight_decay, scope), lr=learning_rate, betas=betas)
 
 
 def warmup_schedule(optimizer: torch.optim.Optimizer, warmup_steps: int) -> torch.optim.lr_scheduler.LambdaLR:
@@ -64,7 +66,8 @@ class TrainerState:
 class Trainer:
     def __init__(self, model: torch.nn.Module, sampler: SegmentSampler, *, batch_size: int,
                  learning_rate: float, weight_decay: float, betas: tuple[float, float], warmup_steps: int,
-                 grad_clip: float, seed: int, precision: str = "fp32"):
+                 grad_clip: float, seed: int, precision: str = "fp32", loss_normalization: str = "real-steps",
+                 weight_decay_scope: str = "matrices", state_carry: bool = False):
         keep_freed_memory()  # updates reuse their activations' memory instead of page-faulting it anew
         self.model = model
         self.sampler = sampler
@@ -72,10 +75,16 @@ class Trainer:
         self.grad_clip = grad_clip
         warn_if_bf16_slow(precision)  # at start-up, once per process
         self.precision = precision  # "bf16": the forward and loss run under CPU autocast
-        self.optimizer = make_optimizer(model, learning_rate, weight_decay, betas)
+        self.loss_normalization = loss_normalization
+        self.weight_decay_scope = weight_decay_scope
+        self.optimizer = make_optimizer(model, learning_rate, weight_decay, betas, weight_decay_scope)
         self.scheduler = warmup_schedule(self.optimizer, warmup_steps)
         self.rng = np.random.default_rng(seed)
         self.state = TrainerState()
+        # Truncated BPTT: each batch row walks an episode; ``carry`` is the rows' detached state after their
+        # last segment (None: the zero state).
+        self.lanes = EpisodeLanes(sampler, batch_size, self.rng) if state_carry else None
+        self.carry: list | None = None
         # An extra loss term (EWC's penalty in lifelong learning), added to every update's loss.
         self.regularizer: Callable[[], torch.Tensor] | None = None
 
@@ -84,14 +93,30 @@ class Trainer:
         with autocast_context(self.precision):  # the backward runs outside it, as torch.autocast asks
             predicted = self.model(batch.states, batch.actions, batch.returns_to_go, batch.timesteps,
                                    padding_mask=batch.padding_mask)
-            return masked_action_loss(predicted, batch.actions, batch.padding_mask)
+            return masked_action_loss(predicted, batch.actions, batch.padding_mask, self.loss_normalization)
+
+    def _carried_loss(self) -> torch.Tensor:
+        """The loss of the lanes' next segments, each row started from its carried state; keeps the rows'
+        new states (detached; zero for rows whose episode just ended) for the next update."""
+        batch, ended = self.lanes.next(self.rng)
+        with autocast_context(self.precision):
+            predicted, state = self.model.forward_from(self.carry, batch.states, batch.actions,
+                                                       batch.returns_to_go, batch.timesteps,
+                                                       padding_mask=batch.padding_mask)
+            loss = masked_action_loss(predicted, batch.actions, batch.padding_mask, self.loss_normalization)
+        self.carry = self.model.carried_state(state, torch.from_numpy(ended))
+        return loss
 
     def update(self, batch: Batch | None = None) -> float:
-        """One AdamW step on ``batch`` (drawn from the sampler if not given); returns the loss."""
+        """One AdamW step on ``batch`` (drawn from the sampler, or the episode lanes with state carry, if
+        not given); returns the loss."""
         self.model.train()
-        if batch is None:
-            batch = self.sampler.sample(self.batch_size, self.rng)
-        loss = self.loss(batch)
+        if self.lanes is not None:
+            if batch is not None:
+                raise ValueError("a state-carry trainer draws its own batches from its episode lanes")
+            loss = self._carried_loss()
+        else:
+            loss = self.loss(batch if batch is not None else self.sampler.sample(self.batch_size, self.rng))
         total = loss + self.regularizer() if self.regularizer is not None else loss
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
@@ -111,6 +136,7 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
             "step": self.state.step,
             "elapsed_s": self.state.elapsed_s,
+            "state_carry": None if self.lanes is None else {"lanes": self.lanes.state_dict(), "carry": self.carry},
             "extra": extra or {},
         }
         path = Path(path)
@@ -121,13 +147,25 @@ class Trainer:
     def load_checkpoint(self, path: Path) -> dict:
         try:
             payload = torch.load(path, map_location="cpu", weights_only=False)
+        except Exception as error:  # torch.load raises many types on a damaged file
+            raise CheckpointError(f"checkpoint {path} is corrupt or does not match this model "
+                                  f"({type(error).__name__}: {error}); delete it to start the run afresh") from error
+        carried = payload.get("state_carry") if isinstance(payload, dict) else None
+        if (carried is not None) != (self.lanes is not None):
+            was, now = ("with", "without") if carried is not None else ("without", "with")
+            raise CheckpointError(f"checkpoint {path} was trained {was} state carry; it cannot resume {now} it "
+                                  "(use the run's own --state-carry setting, or another --out)")
+        try:
+            if carried is not None:
+                self.lanes.load_state_dict(carried["lanes"])
+                self.carry = carried["carry"]
             self.model.load_state_dict(payload["model"])
             self.optimizer.load_state_dict(payload["optimizer"])
             self.scheduler.load_state_dict(payload["scheduler"])
             self.rng.bit_generator.state = payload["numpy_rng"]
             torch.set_rng_state(payload["torch_rng"])
             self.state = TrainerState(step=int(payload["step"]), elapsed_s=float(payload["elapsed_s"]))
-        except Exception as error:  # torch.load raises many types on a damaged file
+        except Exception as error:  # another model's, or not a trainer checkpoint at all
             raise CheckpointError(
                 f"checkpoint {path} is corrupt or does not match this model ({type(error).__name__}: {error}); "
                 "delete it to start the run afresh"
@@ -138,7 +176,7 @@ class Trainer:
     def reset_optimizer(self, learning_rate: float, weight_decay: float, betas: tuple[float, float],
                         warmup_steps: int) -> None:
         """A fresh AdamW and warmup (lifelong learning starts each task this way, as the published code did)."""
-        self.optimizer = make_optimizer(self.model, learning_rate, weight_decay, betas)
+        self.optimizer = make_optimizer(self.model, learning_rate, weight_decay, betas, self.weight_decay_scope)
         self.scheduler = warmup_schedule(self.optimizer, warmup_steps)
 
     def train(self, until_step: int, *, log_every: int = 25, on_log: Callable[[int, float, float], None] | None = None,
