@@ -32,9 +32,10 @@ def train(dataset: str, regime: str, seed: int, args) -> Path:
         return out
     out.mkdir(parents=True, exist_ok=True)
     command = [sys.executable, "-m", "drwkv.train", "--dataset", dataset, "--kind", "drwkv6", "--seed", str(seed),
-               "--updates", str(args.updates), "--state-carry", str(REGIMES[regime]), "--eval-mode", "recurrent",
+               "--updates", str(args.updates), "--state-carry" if REGIMES[regime] else "--no-state-carry",
+               "--eval-mode", "recurrent",
                "--eval-every", "0", "--eval-episodes", "1", "--num-threads", str(args.threads),
-               "--progress", "false", "--tensorboard", "false", "--out", str(out)] + args.train_args
+               "--no-progress", "--no-tensorboard", "--out", str(out)] + args.train_args
     started = time.perf_counter()
     with open(out.with_suffix(".log"), "w") as log:
         subprocess.run(command, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, check=True)

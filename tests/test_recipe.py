@@ -196,9 +196,16 @@ def dataset_file(tmp_path_factory):
 def carry_args(dataset, out, **extra):
     settings = dict(dataset=dataset, out=out, kind="drwkv6", embed_dim=16, n_layers=1, head_size=8, batch_size=4,
                     context_len=8, updates=12, warmup_steps=3, eval_every=0, eval_episodes=2, checkpoint_every=4,
-                    log_every=2, progress="false", tensorboard="false", state_carry="true")
+                    log_every=2, progress=False, tensorboard=False, state_carry=True)
     settings.update(extra)
-    return [a for k, v in settings.items() for a in (f"--{k.replace('_', '-')}", str(v))]
+    argv = []
+    for key, value in settings.items():
+        flag = key.replace("_", "-")
+        if isinstance(value, bool):
+            argv.append(f"--{flag}" if value else f"--no-{flag}")
+        else:
+            argv += [f"--{flag}", str(value)]
+    return argv
 
 
 def test_state_carry_run_resumes_bit_exactly_and_refuses_another_setting(dataset_file, tmp_path):
@@ -223,11 +230,11 @@ def test_state_carry_run_resumes_bit_exactly_and_refuses_another_setting(dataset
     assert summary["eval_mode"] == "window" and summary["policy_ms_per_step"] > 0
     # the carried training differs from random segments on the same seed
     plain = tmp_path / "plain"
-    assert train_main(carry_args(dataset_file, plain, state_carry="false", eval_mode="window")) == 0
+    assert train_main(carry_args(dataset_file, plain, state_carry=False, eval_mode="window")) == 0
     c = torch.load(plain / "checkpoint.pt", weights_only=False)
     assert c["state_carry"] is None and not all(torch.equal(a["model"][k], c["model"][k]) for k in a["model"])
     with pytest.raises(ValueError, match="other settings.*state_carry"):
-        run(config_from_args(carry_args(dataset_file, straight, state_carry="false", eval_mode="window")))
+        run(config_from_args(carry_args(dataset_file, straight, state_carry=False, eval_mode="window")))
 
 
 def test_trainer_refuses_a_checkpoint_of_the_other_state_carry_setting(dataset_file, tmp_path):
@@ -238,7 +245,7 @@ def test_trainer_refuses_a_checkpoint_of_the_other_state_carry_setting(dataset_f
 
     out = tmp_path / "run"
     assert train_main(carry_args(dataset_file, out, updates=4)) == 0
-    trainer = prepare(config_from_args(carry_args(dataset_file, tmp_path / "other", state_carry="false"))).trainer
+    trainer = prepare(config_from_args(carry_args(dataset_file, tmp_path / "other", state_carry=False))).trainer
     with pytest.raises(CheckpointError, match="trained with state carry; it cannot resume without it"):
         trainer.load_checkpoint(out / "checkpoint.pt")
 
@@ -248,7 +255,7 @@ def test_dt_with_state_carry_or_recurrent_evaluation_is_refused_on_the_command_l
 
     assert train_main(carry_args(dataset_file, tmp_path / "a", kind="dt")) == 2
     assert "state_carry needs a recurrent model" in capsys.readouterr().err
-    assert train_main(carry_args(dataset_file, tmp_path / "b", kind="dt", state_carry="false",
+    assert train_main(carry_args(dataset_file, tmp_path / "b", kind="dt", state_carry=False,
                                  eval_mode="recurrent")) == 2
     assert "eval_mode 'recurrent' needs a recurrent model" in capsys.readouterr().err
 
