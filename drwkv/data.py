@@ -3,7 +3,7 @@
     python -m drwkv.data dclaw                       # 10 valves x 100 episodes (fails if an expert is missing)
     python -m drwkv.data dclaw --valves available    # every valve that has a committed expert
     python -m drwkv.data dclaw --valves 0 3 --paper  # the paper's 10,000 episodes per valve
-    python -m drwkv.data locomotion hopper medium    # 100k steps; --paper: D4RL's sizes
+    python -m drwkv.data locomotion hopper medium    # D4RL's size (1M); --size 100000 for a quick one
     python -m drwkv.data info FILE_OR_FOLDER         # summary of a D4RL .hdf5 or a Minari folder
     python -m drwkv.data list                        # committed policies and cached datasets
 
@@ -25,7 +25,7 @@ from pathlib import Path
 from drwkv.datasets.builders import (LOCOMOTION_LEVELS, MissingPolicyError, available_dclaw_valves,
                                      available_policies)
 from drwkv.datasets.cache import cache_dir
-from drwkv.datasets.cached import (DEFAULT_DCLAW_EPISODES, DEFAULT_LOCOMOTION_STEPS, PAPER_DCLAW_EPISODES,
+from drwkv.datasets.cached import (DEFAULT_DCLAW_EPISODES, PAPER_DCLAW_EPISODES,
                                    dclaw_dataset, locomotion_dataset, locomotion_steps)
 from drwkv.datasets.d4rl import read_d4rl
 from drwkv.datasets.minari import read_minari
@@ -62,9 +62,9 @@ def _parser() -> argparse.ArgumentParser:
     m = sub.add_parser("locomotion", help="D4RL-style Hopper / HalfCheetah / Walker2d datasets (gymnasium v5)")
     m.add_argument("env", choices=sorted(LOCOMOTION_IDS))
     m.add_argument("level", choices=LOCOMOTION_LEVELS)
-    msize = m.add_mutually_exclusive_group()
-    msize.add_argument("--steps", type=int, help=f"transitions (default {DEFAULT_LOCOMOTION_STEPS:,}, x2 for medium-expert)")
-    msize.add_argument("--paper", action="store_true", help="D4RL's sizes")
+    m.add_argument("--size", type=int, help="transitions, for a smaller quick build (default: D4RL's size, "
+                   "1M for medium, 2M for medium-expert, 402k/202k/302k for hopper/halfcheetah/walker2d "
+                   "medium-replay)")
     m.add_argument("--seed", type=int, default=0)
     m.add_argument("--force", action="store_true")
     m.add_argument("--batch", type=int, default=16)
@@ -122,7 +122,9 @@ def _run(args) -> int:
         print(TABLE_HEADER)
         print("\n".join(rows))
     elif args.command == "locomotion":
-        steps = args.steps or locomotion_steps(args.env, args.level, args.paper, args.policy_dir)
+        if args.size is not None and args.size < 1:
+            raise SystemExit(f"--size must be >= 1, got {args.size}")
+        steps = args.size or locomotion_steps(args.env, args.level)
         dataset = locomotion_dataset(args.env, args.level, steps, args.seed, args.cache_dir, args.policy_dir,
                                      force=args.force, progress=True, batch=args.batch)
         print(_row(dataset))

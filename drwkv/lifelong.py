@@ -46,6 +46,7 @@ class LifelongConfig:
     tasks: tuple[int, ...] = tuple(range(10))  # valve order
     datasets: tuple[str, ...] = ()  # one per task; () = dclaw-T{k}-expert, built if missing
     dataset_episodes: int = 100
+    dataset_steps: int | None = None  # transitions per built locomotion dataset (None: D4RL's size)
     cache_dir: str | None = None
     normalization: str = "global"  # one normaliser over all tasks; per-task statistics leak the task identity
     # --- model ---------------------------------------------------------------------------------------

@@ -370,6 +370,30 @@ def test_locomotion_builds_are_cached_and_deterministic(tmp_path):
         build_locomotion("hopper", "medium-expert", steps=100, policy_dir=policies)
 
 
+def test_locomotion_sizes_default_to_d4rl_and_size_builds_a_smaller_one(tmp_path, capsys, monkeypatch):
+    assert {(env, level): cached.locomotion_steps(env, level) for env in ("hopper", "halfcheetah", "walker2d")
+            for level in ("medium", "medium-replay", "medium-expert")} == {
+        ("hopper", "medium"): 1_000_000, ("hopper", "medium-replay"): 402_000, ("hopper", "medium-expert"): 2_000_000,
+        ("halfcheetah", "medium"): 1_000_000, ("halfcheetah", "medium-replay"): 202_000,
+        ("halfcheetah", "medium-expert"): 2_000_000, ("walker2d", "medium"): 1_000_000,
+        ("walker2d", "medium-replay"): 302_000, ("walker2d", "medium-expert"): 2_000_000}
+    policies, cache = tmp_path / "policies", tmp_path / "cache"
+    policies.mkdir()
+    write_policy(policies, "hopper-medium", random_actor(11, 3, seed=0), {"train_steps": 300})
+    data_cli.main(["--cache-dir", str(cache), "--policy-dir", str(policies), "locomotion", "hopper", "medium",
+                   "--size", "150"])
+    assert len(list((cache / "datasets").glob("hopper-medium-150steps-seed0-*.hdf5"))) == 1
+    assert "| hopper-medium |" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="--size must be >= 1, got 0"):
+        data_cli.main(["--policy-dir", str(policies), "locomotion", "hopper", "medium", "--size", "0"])
+    # Without --size the build asks for D4RL's size (not built here: a million steps).
+    asked = []
+    monkeypatch.setattr(data_cli, "locomotion_dataset", lambda env, level, steps, *a, **k: asked.append(steps) or
+                        cached.locomotion_dataset(env, level, 150, *a, **k))
+    data_cli.main(["--cache-dir", str(cache), "--policy-dir", str(policies), "locomotion", "hopper", "medium"])
+    assert asked == [1_000_000]
+
+
 def test_data_info_cli(tmp_path, capsys):
     path = write_d4rl(toy_dataset(), tmp_path / "toy.hdf5")
     data_cli.main(["info", str(path)])

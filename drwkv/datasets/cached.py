@@ -19,9 +19,10 @@ from drwkv.datasets.trajectories import TrajectoryDataset
 BUILD_VERSION = 2
 DEFAULT_DCLAW_EPISODES = 100
 PAPER_DCLAW_EPISODES = 10_000
-DEFAULT_LOCOMOTION_STEPS = 100_000
-# D4RL's sizes: medium 1M steps, medium-expert 2M; medium-replay = what the medium run's buffer held.
-PAPER_LOCOMOTION_STEPS = {"medium": 1_000_000, "medium-expert": 2_000_000}
+# D4RL v2's sizes, the default: medium 1M transitions, medium-expert 2M, and medium-replay the number of
+# transitions D4RL's medium-replay files hold (its medium run's replay buffer up to medium level).
+D4RL_LOCOMOTION_STEPS = {"medium": 1_000_000, "medium-expert": 2_000_000}
+D4RL_MEDIUM_REPLAY_STEPS = {"hopper": 402_000, "halfcheetah": 202_000, "walker2d": 302_000}
 
 
 def _cached(path: Path, build, force: bool, progress: bool) -> TrajectoryDataset:
@@ -53,19 +54,22 @@ def dclaw_dataset(valve: int, episodes: int = DEFAULT_DCLAW_EPISODES, seed: int 
                    force, progress)
 
 
-def locomotion_steps(env: str, level: str, paper: bool, policy_dir: Path | None = None) -> int:
-    if not paper:
-        return DEFAULT_LOCOMOTION_STEPS * (2 if level == "medium-expert" else 1)
+def locomotion_steps(env: str, level: str) -> int:
+    """D4RL v2's number of transitions for ``{env}-{level}``: the size built unless a smaller one is asked."""
     if level == "medium-replay":
-        return int(load_policy(f"{env}-medium", policy_dir).report["train_steps"])
-    return PAPER_LOCOMOTION_STEPS[level]
+        return D4RL_MEDIUM_REPLAY_STEPS[env]
+    return D4RL_LOCOMOTION_STEPS[level]
 
 
 def locomotion_dataset(env: str, level: str, steps: int | None = None, seed: int = 0,
                        cache: str | Path | None = None, policy_dir: Path | None = None, force: bool = False,
                        progress: bool = False, batch: int = 16) -> TrajectoryDataset:
-    """The ``{env}-{level}`` dataset: loaded from the cache, or built from the committed policies."""
-    steps = steps or locomotion_steps(env, level, paper=False, policy_dir=policy_dir)
+    """The ``{env}-{level}`` dataset: loaded from the cache, or built from the committed policies.
+
+    ``steps`` (at least that many transitions, whole episodes) defaults to D4RL's size for the dataset."""
+    if steps is not None and steps < 1:
+        raise ValueError(f"locomotion_dataset: steps must be >= 1, got {steps}")
+    steps = steps or locomotion_steps(env, level)
     names = {"medium": [f"{env}-medium"], "medium-expert": [f"{env}-medium", f"{env}-expert"],
              "medium-replay": None}[level]
     names = names or medium_replay_snapshots(env, policy_dir)

@@ -29,6 +29,7 @@ class RunSettings(Protocol):
 
     cache_dir: str | None
     dataset_episodes: int
+    dataset_steps: int | None
     num_threads: int
     kind: str
     context_len: int
@@ -98,7 +99,8 @@ def assemble_run(config: RunSettings, dataset_names: Sequence[str],
     """
     if config.num_threads:
         torch.set_num_threads(config.num_threads)
-    datasets = [open_dataset(name, config.cache_dir, config.dataset_episodes) for name in dataset_names]
+    datasets = [open_dataset(name, config.cache_dir, config.dataset_episodes, steps=config.dataset_steps)
+                for name in dataset_names]
     for dataset in datasets:
         check_env_matches(dataset)
     dims = {(d.obs_dim, d.act_dim) for d in datasets}

@@ -100,6 +100,8 @@ def check_learning_settings(config) -> None:
     check_at_least(config, 1, "embed_dim", "n_layers", "n_heads", "head_size", "context_len", "max_ep_len",
                    "batch_size", "eval_episodes", "dataset_episodes")
     check_at_least(config, 0, "warmup_steps", "weight_decay", "seed", "eval_seed", "num_threads")
+    if config.dataset_steps is not None and config.dataset_steps < 1:
+        raise ValueError(f"dataset_steps must be >= 1 (or unset for D4RL's size), got {config.dataset_steps}")
     ModelConfig(config.kind, 1, 1, **model_kwargs(config))  # divisibility of heads, dropout range
     if config.learning_rate <= 0 or config.reward_scale <= 0 or config.grad_clip <= 0:
         raise ValueError("learning_rate, reward_scale and grad_clip must be > 0, got "
@@ -115,6 +117,7 @@ class TrainConfig:
     # --- data ----------------------------------------------------------------------------------------
     dataset: str = "dclaw-T0-expert"  # a dataset name (built into the cache if missing) or a local file/folder
     dataset_episodes: int = 300  # episodes per built D'Claw dataset when it has to be built
+    dataset_steps: int | None = None  # transitions per built locomotion dataset (None: D4RL's size)
     cache_dir: str | None = None  # default: $DRWKV_CACHE or ~/.cache/drwkv
     # --- model ---------------------------------------------------------------------------------------
     # The defaults are the embedded quick run (a small model that learns a valve in a minute or two on

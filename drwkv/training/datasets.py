@@ -19,11 +19,13 @@ def dataset_names() -> list[str]:
 
 
 def open_dataset(name: str, cache_dir: str | None = None, episodes: int = 300,
-                 env_id: str | None = None, progress: bool = True) -> TrajectoryDataset:
+                 env_id: str | None = None, progress: bool = True,
+                 steps: int | None = None) -> TrajectoryDataset:
     """``name`` is a path (``.hdf5``/``.h5`` file in D4RL layout, or a Minari dataset folder) or a dataset
     name such as ``dclaw-T0-expert`` (``episodes`` episodes) or ``hopper-medium``, loaded from the cache or
     built there from the committed policies. ``env_id`` names the environment of a file or folder that
-    names none (or overrides the one it names); ``progress`` shows the build's progress bar."""
+    names none (or overrides the one it names); ``progress`` shows the build's progress bar; ``steps`` is
+    the number of transitions of a built locomotion dataset (default: D4RL's size)."""
     path = Path(name).expanduser()
     if path.is_file():
         return read_d4rl(path, env_id=env_id)
@@ -37,7 +39,7 @@ def open_dataset(name: str, cache_dir: str | None = None, episodes: int = 300,
     for env in LOCOMOTION_IDS:
         for level in LOCOMOTION_LEVELS:
             if name == f"{env}-{level}":
-                return locomotion_dataset(env, level, cache=cache_dir, progress=progress)
+                return locomotion_dataset(env, level, steps=steps, cache=cache_dir, progress=progress)
     raise ValueError(
         f"unknown dataset {name!r}: not a file or folder, and not one of {', '.join(dataset_names())}"
     )
