@@ -1,0 +1,160 @@
+"""The command line of ``python -m drwkv.sweep`` (see the package docstring)."""
+from __future__ import annotations
+
+import argparse
+import shlex
+import signal
+import sys
+import time
+import typing
+from pathlib import Path
+
+from drwkv.sweep.commands import COMMAND_NAMES, Command, build_datasets, get_command
+from drwkv.sweep.spec import (SWEEP_OWNED, SweepSpec, check_same_sweep, expand, field_hints, identity,
+                              load_spec, recipe_names, write_identity)
+
+# Measured on the 16-trial D'Claw throughput grid (drwkv/configs/dclaw-throughput.json): see the docs.
+DEFAULT_CPUS_PER_TRIAL = 1
+
+
+def _parse_bool(text: str) -> bool:
+    lowered = text.lower()
+    if lowered in ("1", "true", "yes", "on"):
+        return True
+    if lowered in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
+
+
+def _tuple_of(item: type):
+    def parse(text: str) -> tuple:
+        return tuple(item(part) for part in text.split(",") if part.strip())
+
+    parse.__name__ = f"comma-separated {item.__name__}s"
+    return parse
+
+
+def _add_field_flag(parser: argparse.ArgumentParser, name: str, hint) -> None:
+    flag, dest = "--" + name.replace("_", "-"), f"field:{name}"
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is bool:
+        parser.add_argument(flag, dest=dest, type=_parse_bool, nargs="*", metavar="BOOL", default=argparse.SUPPRESS,
+                            help="one or more of true/false (no value: true)")
+        parser.add_argument("--no-" + flag[2:], dest=dest, action="store_const", const=[False],
+                            default=argparse.SUPPRESS)
+    elif origin is tuple:
+        parser.add_argument(flag, dest=dest, type=_tuple_of(args[0] if args else float), nargs="+",
+                            metavar="A,B,..", default=argparse.SUPPRESS, help="one or more comma-separated lists")
+    else:
+        base = next((a for a in args if a is not type(None)), hint) if args else hint
+        parser.add_argument(flag, dest=dest, type=base, nargs="+", metavar=base.__name__.upper(),
+                            default=argparse.SUPPRESS)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m drwkv.sweep", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog=f"recipes (--config NAME): {', '.join(recipe_names())}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="{train,lifelong}")
+    for name in COMMAND_NAMES:
+        command = get_command(name)
+        sub = commands.add_parser(name, help=f"a grid of drwkv.{name} runs; every drwkv.{name} flag takes "
+                                             "one or more values")
+        group = sub.add_argument_group("sweep")
+        group.add_argument("--out", type=Path, required=True, help="the sweep's directory (trials live under it)")
+        group.add_argument("--config", help="a spec file, or a recipe name: " + ", ".join(recipe_names()))
+        group.add_argument("--preset", choices=sorted(command.presets), help=f"a drwkv.{name} preset")
+        group.add_argument("--address", help="join the Ray cluster at this address (default: start Ray locally)")
+        group.add_argument("--num-cpus", type=int, help="CPUs of the local Ray instance (default: all cores)")
+        group.add_argument("--cpus-per-trial", type=int, default=DEFAULT_CPUS_PER_TRIAL,
+                           help="CPUs (and torch threads) per trial (default: %(default)s)")
+        group.add_argument("--retries", type=int, default=1, help="times a failed trial is retried (default: 1)")
+        group.add_argument("--report-only", action="store_true",
+                           help="train nothing: write results.csv / summary.md from the trials already in --out")
+        group.add_argument("--quiet", action="store_true", help="no live progress display")
+        fields = sub.add_argument_group(f"drwkv.{name} settings (each takes one or more values)")
+        for field_name, hint in field_hints(command.config_cls).items():
+            if field_name not in SWEEP_OWNED:
+                _add_field_flag(fields, field_name, hint)
+    return parser
+
+
+def spec_from_args(args: argparse.Namespace, command: Command) -> SweepSpec:
+    spec = load_spec(args.config, command) if args.config else SweepSpec(command.name)
+    if args.preset:
+        spec.preset = args.preset
+    for key, values in vars(args).items():
+        if key.startswith("field:"):
+            spec.override(key.split(":", 1)[1], list(values))
+    return spec
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    command = get_command(args.command)
+    try:
+        if args.cpus_per_trial < 1 or args.retries < 0 or (args.num_cpus is not None and args.num_cpus < 1):
+            raise ValueError("--cpus-per-trial and --num-cpus must be >= 1 and --retries >= 0")
+        if args.address and args.num_cpus is not None:
+            raise ValueError("--num-cpus sizes a local Ray instance; a cluster at --address has its own")
+        spec = spec_from_args(args, command)
+        out = args.out.expanduser().resolve()
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {out} is a file, not a directory")
+        trials = expand(spec, command, out, args.cpus_per_trial)
+        current = identity(command, trials)
+        check_same_sweep(out, current)
+    except ValueError as error:
+        print(f"drwkv.sweep: error: {error}", file=sys.stderr)
+        return 2
+    from drwkv.sweep import report
+
+    axes = spec.axes()
+    if args.report_only:
+        from drwkv.sweep.schedule import Outcome
+
+        outcomes = {t.name: Outcome("done" if command.finished(t.run_dir) else "pending") for t in trials}
+        stopped_by = None
+    else:
+        write_identity(out, current, spec)
+        sizes = ", ".join(f"{name} x {len({repr(t.swept.get(name)) for t in trials})}" for name in axes)
+        print(f"sweep {command.name}: {len(trials)} trials ({sizes or 'one trial'}) in {out}, "
+              f"{args.cpus_per_trial} CPU(s) per trial", file=sys.stderr)
+        from drwkv.sweep.schedule import run_trials
+
+        unfinished = [t for t in trials if not command.finished(t.run_dir)]
+        try:
+            build_datasets(command, [t.config for t in unfinished])
+            started = time.perf_counter()
+            outcomes, stopped_by = run_trials(command, trials, address=args.address, num_cpus=args.num_cpus,
+                                              cpus_per_trial=args.cpus_per_trial, retries=args.retries,
+                                              progress=not args.quiet)
+        except (ValueError, FileNotFoundError) as error:
+            print(f"drwkv.sweep: error: {error}", file=sys.stderr)
+            return 2
+        trained = sum(outcomes[t.name].status == "done" for t in unfinished)
+        if trained:
+            seconds = time.perf_counter() - started
+            print(f"this session: {trained} trial(s) in {seconds:.0f} s, Ray start included "
+                  f"({3600 * trained / seconds:.1f} trials/hour)", file=sys.stderr)
+    rows = report.result_rows(command, trials, outcomes)
+    out.mkdir(parents=True, exist_ok=True)
+    report.write_results_csv(out / "results.csv", rows)
+    report.write_summary(out, command, axes, rows, spec.description)
+    statuses = {s: sum(r["status"] == s for r in rows) for s in ("done", "failed", "interrupted", "pending")}
+    print(f"{statuses['done']} of {len(rows)} trials done"
+          + "".join(f", {n} {s}" for s, n in statuses.items() if s != "done" and n)
+          + f"; results: {out / 'results.csv'}, {out / 'summary.md'}")
+    for row in rows:
+        if row["status"] == "failed":
+            print(f"failed: {row['run_dir']}: {row['error']} (log: {Path(row['run_dir']) / 'trial.log'})",
+                  file=sys.stderr)
+    if stopped_by is not None:
+        again = shlex.join(["python", "-m", "drwkv.sweep", *(sys.argv[1:] if argv is None else argv)])
+        print(f"stopped by {signal.Signals(stopped_by).name}; resume with: {again}", file=sys.stderr)
+        return 128 + stopped_by
+    return 1 if statuses["failed"] or (args.report_only and statuses["pending"]) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

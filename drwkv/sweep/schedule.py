@@ -1,0 +1,141 @@
+"""Ray runs the trials: one task per trial with ``cpus_per_trial`` CPUs, a local Ray instance by default or a
+cluster at ``address``. A failed trial is resubmitted (it resumes from its checkpoint) up to ``retries``
+times, then reported; SIGINT/SIGTERM cancels the running trials and stops, and a later run of the same
+sweep resumes them. This is the only module that imports Ray.
+"""
+from __future__ import annotations
+
+import collections
+import signal
+import sys
+from dataclasses import dataclass
+from typing import Any
+
+from tqdm import tqdm
+
+from drwkv.sweep.commands import Command
+from drwkv.sweep.spec import Trial
+from drwkv.sweep.trials import error_line, run_trial
+
+STOP_GRACE_S = 30.0  # how long cancelled trials get to end before Ray is shut down
+
+
+@dataclass
+class Outcome:
+    status: str  # done | failed | interrupted | pending
+    error: str = ""
+    attempts: int = 0  # attempts made by this session
+
+
+class _StopRequest:
+    """SIGINT/SIGTERM set a flag the scheduling loop polls (a second signal stops at once)."""
+
+    def __init__(self):
+        self.signal: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.signal is not None:
+            raise KeyboardInterrupt
+        self.signal = signum
+
+    def __exit__(self, *exc):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def start_ray(address: str | None, num_cpus: int | None) -> None:
+    import ray
+
+    common = dict(log_to_driver=False, logging_level="ERROR", configure_logging=True)
+    if address:
+        ray.init(address=address, **common)
+    else:
+        ray.init(num_cpus=num_cpus, include_dashboard=False, **common)
+
+
+def _capacity(cpus_per_trial: float) -> int:
+    """How many trials fit on the cluster now (nodes may join while a sweep runs)."""
+    import ray
+
+    node_cpus = [n["Resources"].get("CPU", 0) for n in ray.nodes() if n.get("Alive")]
+    if not node_cpus or max(node_cpus) < cpus_per_trial:
+        raise ValueError(f"--cpus-per-trial {cpus_per_trial:g}: no Ray node has that many CPUs "
+                         f"(nodes have {sorted(node_cpus)})")
+    return sum(int(c // cpus_per_trial) for c in node_cpus)
+
+
+def run_trials(command: Command, trials: list[Trial], *, address: str | None = None, num_cpus: int | None = None,
+               cpus_per_trial: float = 1, retries: int = 1, progress: bool = True) -> tuple[dict[str, Outcome], int | None]:
+    """Runs every unfinished trial; returns each trial's outcome and the signal that stopped the sweep, if any."""
+    outcomes = {t.name: Outcome("done" if command.finished(t.run_dir) else "pending") for t in trials}
+    todo = collections.deque(t for t in trials if outcomes[t.name].status == "pending")
+    if not todo:
+        return outcomes, None
+    import ray
+
+    threads = max(1, int(cpus_per_trial))
+    ours = not ray.is_initialized()  # a caller's own Ray session is used as it is, and left running
+    if ours:
+        start_ray(address, num_cpus)
+    task = ray.remote(num_cpus=cpus_per_trial, max_retries=0)(run_trial)
+    running: dict[Any, Trial] = {}
+    counts = collections.Counter(o.status for o in outcomes.values())
+    bar = tqdm(total=len(trials), file=sys.stderr, initial=counts["done"], desc=f"sweep {command.name}", unit="trial",
+               disable=not progress, dynamic_ncols=True)
+
+    def show() -> None:
+        statuses = collections.Counter(o.status for o in outcomes.values())
+        bar.set_postfix(done=statuses["done"], running=len(running), failed=statuses["failed"],
+                        pending=statuses["pending"] - len(running), refresh=True)
+
+    with _StopRequest() as stop:
+        try:
+            while (todo or running) and stop.signal is None:
+                capacity = _capacity(cpus_per_trial)
+                while todo and len(running) < capacity:
+                    trial = todo.popleft()
+                    outcomes[trial.name].attempts += 1
+                    running[task.options(name=trial.name).remote(command.name, trial.config, threads)] = trial
+                show()
+                finished, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
+                for ref in finished:
+                    trial = running.pop(ref)
+                    outcome = outcomes[trial.name]
+                    try:
+                        ray.get(ref)
+                    except Exception as error:  # the trial's own error (RayTaskError) or a lost worker
+                        if stop.signal is not None:
+                            continue
+                        outcome.error = error_line(error)
+                        if outcome.attempts <= retries:
+                            todo.append(trial)  # resumes from its checkpoint
+                            continue
+                        outcome.status = "failed"
+                        bar.write(f"trial {trial.name} failed after {outcome.attempts} attempts: {outcome.error}",
+                                  file=sys.stderr)
+                    else:
+                        outcome.status, outcome.error = "done", ""
+                        bar.update(1)
+            if stop.signal is not None and running:
+                bar.write(f"stopping: cancelling {len(running)} running trial(s); they resume from their "
+                          "checkpoints when the sweep is run again", file=sys.stderr)
+                for ref in running:
+                    ray.cancel(ref)
+                ray.wait(list(running), num_returns=len(running), timeout=STOP_GRACE_S)
+                for trial in running.values():
+                    outcomes[trial.name].status = "interrupted"
+        finally:
+            show()
+            bar.close()
+            if ours:
+                ray.shutdown()
+    for trial in trials:  # a trial cancelled just as it finished counts as done
+        if outcomes[trial.name].status == "interrupted" and command.finished(trial.run_dir):
+            outcomes[trial.name].status = "done"
+    return outcomes, stop.signal

@@ -1,0 +1,295 @@
+"""What a sweep is: its spec (from a spec file and/or flags), the grid of trials it expands to, and the checks
+that run before any trial starts.
+
+A spec file is a JSON object with these keys (all but ``command`` optional):
+
+    command      "train" or "lifelong" (must match the sub-command)
+    description  Markdown put at the top of summary.md (what the grid is, how to read it)
+    preset       a preset of the run command, applied before everything else
+    settings     {field: value}: fixed settings of every trial
+    grid         {field: [value, ...]}: the axes; the trials are their product
+    cases        [{field: value, ...}, ...]: linked settings (e.g. a dataset and its target return); the
+                 grid's product is taken once per case
+    run_dir      a template for each trial's run directory under --out, e.g. "{dataset}/{kind}/seed{seed}"
+                 (default: "<field>=<value>/..." over the swept fields)
+
+Field names are the run config's (``TrainConfig`` or ``LifelongConfig``); tuple settings are JSON lists.
+Recipes we publish live beside this package in ``drwkv/configs/<name>.json`` and are named by ``<name>``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+import re
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from drwkv.sweep.commands import Command
+
+SPEC_KEYS = ("command", "description", "preset", "settings", "grid", "cases", "run_dir")
+RECIPE_DIR = Path(__file__).resolve().parent.parent / "configs"
+# Settings that may differ between two sessions of the same sweep (as between two sessions of one run).
+SESSION_SETTINGS = frozenset({"progress", "tensorboard", "num_threads", "cache_dir", "out"})
+# The settings a sweep fixes itself: each trial's directory, and its threads (from --cpus-per-trial).
+SWEEP_OWNED = frozenset({"out"})
+
+
+@dataclass
+class SweepSpec:
+    command: str
+    preset: str | None = None
+    settings: dict[str, Any] = field(default_factory=dict)
+    grid: dict[str, list[Any]] = field(default_factory=dict)
+    cases: list[dict[str, Any]] = field(default_factory=list)
+    run_dir: str | None = None
+    description: str = ""
+
+    def axes(self) -> list[str]:
+        """The swept fields: the cases' (in their order), then the grid's."""
+        names = [name for case in self.cases for name in case]
+        names += [name for name, values in self.grid.items()]
+        return list(dict.fromkeys(names))
+
+    def override(self, name: str, values: list[Any]) -> None:
+        """A flag replaces whatever the spec file said about that field."""
+        self.settings.pop(name, None)
+        self.grid.pop(name, None)
+        for case in self.cases:
+            case.pop(name, None)
+        self.cases = [dict(c) for c in {json.dumps(c, sort_keys=True): c for c in self.cases if c}.values()]
+        if len(values) == 1:
+            self.settings[name] = values[0]
+        else:
+            self.grid[name] = list(values)
+
+
+@dataclass(frozen=True)
+class Trial:
+    name: str  # its run directory relative to --out
+    swept: dict[str, Any]  # the value of every swept field
+    config: Any  # the run config (TrainConfig / LifelongConfig), out = its run directory
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.config.out)
+
+
+def flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+# --- values ------------------------------------------------------------------------------------------
+def field_hints(config_cls: type) -> dict[str, Any]:
+    hints = typing.get_type_hints(config_cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(config_cls)}
+
+
+def coerce(hint: Any, name: str, value: Any) -> Any:
+    """A JSON value as the field's type, or a one-line error naming the field and the value."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{flag(name)} {value!r}: expected a list")
+        return tuple(coerce(args[0] if args else float, name, item) for item in value)
+    if args and type(None) in args:  # Optional[X]
+        return None if value is None else coerce(next(a for a in args if a is not type(None)), name, value)
+    ok = {bool: isinstance(value, bool), int: isinstance(value, int) and not isinstance(value, bool),
+          float: isinstance(value, (int, float)) and not isinstance(value, bool), str: isinstance(value, str)}
+    if not ok.get(hint, True):
+        raise ValueError(f"{flag(name)} {value!r}: expected {getattr(hint, '__name__', hint)}")
+    return float(value) if hint is float else value
+
+
+def value_text(value: Any) -> str:
+    """A value as a path component: tuples joined by '-', paths by their last part, no separators."""
+    if isinstance(value, (tuple, list)):
+        text = "-".join(value_text(v) for v in value) or "none"
+    elif isinstance(value, float):
+        text = f"{value:g}"
+    else:
+        text = str(value)
+        if "/" in text:
+            text = Path(text).name or text.strip("/")
+    return re.sub(r"[^A-Za-z0-9._+=-]", "_", text)
+
+
+# --- spec files --------------------------------------------------------------------------------------
+def recipe_names() -> list[str]:
+    return sorted(p.stem for p in RECIPE_DIR.glob("*.json"))
+
+
+def resolve_spec_path(text: str) -> Path:
+    """A file path, or the name of a packaged recipe (drwkv/configs/<name>.json)."""
+    path = Path(text).expanduser()
+    if path.is_file():
+        return path
+    if (RECIPE_DIR / f"{text}.json").is_file():
+        return RECIPE_DIR / f"{text}.json"
+    raise ValueError(f"spec file {text} does not exist and is not a recipe ({', '.join(recipe_names())})")
+
+
+def load_spec(text: str, command: Command) -> SweepSpec:
+    path = resolve_spec_path(text)
+    try:
+        raw = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"spec file {path} is not valid JSON: {error}") from None
+    if not isinstance(raw, dict):
+        raise ValueError(f"spec file {path} must hold a JSON object with keys {', '.join(SPEC_KEYS)}")
+    unknown = sorted(set(raw) - set(SPEC_KEYS))
+    if unknown:
+        raise ValueError(f"spec file {path}: unknown key(s) {unknown}; known: {', '.join(SPEC_KEYS)}")
+    if raw.get("command", command.name) != command.name:
+        raise ValueError(f"spec file {path} is a {raw['command']!r} sweep, not {command.name!r}")
+    hints = field_hints(command.config_cls)
+
+    def fields(where: str, values: Any) -> dict[str, Any]:
+        if not isinstance(values, dict):
+            raise ValueError(f"spec file {path}: {where} must be an object of {command.config_cls.__name__} fields")
+        bad = sorted(set(values) - set(hints))
+        if bad:
+            raise ValueError(f"spec file {path}: {where}: unknown setting(s) {bad} of {command.config_cls.__name__}")
+        owned = sorted(set(values) & SWEEP_OWNED)
+        if owned:
+            raise ValueError(f"spec file {path}: {where}: {owned} is set by the sweep (--out)")
+        return values
+
+    settings = {k: coerce(hints[k], k, v) for k, v in fields("settings", raw.get("settings", {})).items()}
+    grid = {}
+    for name, values in fields("grid", raw.get("grid", {})).items():
+        if not isinstance(values, list) or not values:
+            raise ValueError(f"spec file {path}: grid.{name} must be a non-empty list of values")
+        grid[name] = [coerce(hints[name], name, v) for v in values]
+    cases = raw.get("cases", [])
+    if not isinstance(cases, list):
+        raise ValueError(f"spec file {path}: cases must be a list of objects")
+    cases = [{k: coerce(hints[k], k, v) for k, v in fields(f"cases[{i}]", c).items()} for i, c in enumerate(cases)]
+    preset = raw.get("preset")
+    if preset is not None and preset not in command.presets:
+        raise ValueError(f"spec file {path}: unknown preset {preset!r}; choose one of {', '.join(command.presets)}")
+    run_dir = raw.get("run_dir")
+    if run_dir is not None and not isinstance(run_dir, str):
+        raise ValueError(f"spec file {path}: run_dir must be a string template such as \"{{kind}}/seed{{seed}}\"")
+    return SweepSpec(command.name, preset, settings, grid, cases, run_dir, str(raw.get("description", "")))
+
+
+# --- expansion and checks ----------------------------------------------------------------------------
+def _make_config(command: Command, values: dict[str, Any], what: str):
+    try:
+        return command.config_cls(**values)
+    except (ValueError, TypeError) as error:
+        raise ValueError(f"{what}: {error}") from None
+
+
+def _check_finite(name: str, value: Any) -> None:
+    items = value if isinstance(value, tuple) else (value,)
+    if any(isinstance(v, float) and not math.isfinite(v) for v in items):
+        raise ValueError(f"{flag(name)} {value!r}: must be finite")
+
+
+def _check_datasets(command: Command, trial_values: dict[str, Any], config) -> None:
+    """Every dataset a trial names exists (a file or folder) or is one we can build, before anything trains."""
+    from drwkv.training.datasets import dataset_names
+
+    known = set(dataset_names())
+    names = command.dataset_names(config)
+    source = "dataset" if command.name == "train" else "datasets" if config.datasets else "tasks"
+    for name in names:
+        if not (Path(name).expanduser().exists() or name in known):
+            raise ValueError(f"{flag(source)} {trial_values.get(source, getattr(config, source))!r}: unknown "
+                             f"dataset {name!r}: not a file or folder, and not one of {', '.join(sorted(known))}")
+
+
+def expand(spec: SweepSpec, command: Command, out: Path, threads: int) -> list[Trial]:
+    """Every trial of the spec, each config built and checked; raises ValueError before anything runs."""
+    base = dict(command.presets[spec.preset]) if spec.preset else {}
+    base.update(spec.settings)
+    hints = field_hints(command.config_cls)
+    for name in [*base, *spec.axes()]:
+        if name not in hints:
+            raise ValueError(f"{flag(name)}: not a setting of {command.config_cls.__name__}")
+    for name, value in base.items():
+        _check_finite(name, value)
+    _make_config(command, base, "settings")
+    # Each swept value alone on the fixed settings: an error names the field and the value.
+    for name, values in spec.grid.items():
+        for value in values:
+            _check_finite(name, value)
+            _make_config(command, {**base, name: value}, f"{flag(name)} {value!r}")
+    axes = spec.axes()
+    template = spec.run_dir or "/".join(f"{name}={{{name}}}" for name in axes) or "trial"
+    trials: list[Trial] = []
+    by_dir: dict[str, dict] = {}
+    grid_names = list(spec.grid)
+    for case in spec.cases or [{}]:
+        for combo in itertools.product(*(spec.grid[n] for n in grid_names)):
+            values = {**base, **case, **dict(zip(grid_names, combo))}
+            swept = {name: values[name] for name in axes if name in values}
+            label = ", ".join(f"{flag(k)} {v!r}" for k, v in swept.items()) or "the trial"
+            config = _make_config(command, values, label)
+            try:
+                name = template.format(**{k: value_text(v) for k, v in dataclasses.asdict(config).items()})
+            except (KeyError, IndexError, ValueError) as error:
+                raise ValueError(f"run_dir template {template!r}: {error!r} is not a setting") from None
+            if name in by_dir:
+                raise ValueError(f"run_dir template {template!r} gives {name!r} to two trials ({by_dir[name]} and "
+                                 f"{swept}); add the fields that tell them apart")
+            by_dir[name] = swept
+            config.out = str(out / name)
+            if "num_threads" not in values:
+                config.num_threads = threads  # torch's threads match the trial's CPUs
+            if "progress" not in values:
+                config.progress = False  # a progress bar in trial.log is noise; the sweep shows its own
+            if "tensorboard" not in values and hasattr(config, "tensorboard"):
+                config.tensorboard = False
+            _check_datasets(command, swept, config)
+            trials.append(Trial(name, swept, config))
+    return trials
+
+
+def identity(command: Command, trials: list[Trial]) -> dict[str, Any]:
+    """What two sessions of one sweep must agree on: the command and every trial's directory and settings."""
+    def settings(trial: Trial) -> dict[str, Any]:
+        values = json.loads(json.dumps(dataclasses.asdict(trial.config)))
+        return {k: v for k, v in values.items() if k not in SESSION_SETTINGS}
+
+    return {"command": command.name, "trials": {t.name: settings(t) for t in trials}}
+
+
+def check_same_sweep(out: Path, current: dict[str, Any]) -> None:
+    """An --out that already holds a sweep must hold this one."""
+    path = out / "sweep.json"
+    if not path.exists():
+        return
+    saved = json.loads(path.read_text())
+    if saved.get("command") != current["command"]:
+        raise ValueError(f"{out} holds a {saved.get('command')!r} sweep, not {current['command']!r}; "
+                         "choose another --out")
+    old, new = saved.get("trials", {}), current["trials"]
+    if old == new:
+        return
+    added, removed = sorted(set(new) - set(old)), sorted(set(old) - set(new))
+    changed = sorted(n for n in set(old) & set(new) if old[n] != new[n])
+    details = []
+    if added:
+        details.append(f"new trials {added[:3]}" + (" ..." if len(added) > 3 else ""))
+    if removed:
+        details.append(f"missing trials {removed[:3]}" + (" ..." if len(removed) > 3 else ""))
+    if changed:
+        first = changed[0]
+        diff = {k: (old[first].get(k), new[first].get(k)) for k in new[first] if old[first].get(k) != new[first].get(k)}
+        details.append(f"trial {first!r} changed {', '.join(f'{k}: {a!r} -> {b!r}' for k, (a, b) in diff.items())}")
+    raise ValueError(f"{out} holds a sweep with other settings ({'; '.join(details)}); "
+                     "choose another --out, or delete it to start over")
+
+
+def write_identity(out: Path, current: dict[str, Any], spec: SweepSpec) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    payload = {**current, "spec": dataclasses.asdict(spec)}
+    tmp = out / "sweep.json.tmp"
+    tmp.write_text(json.dumps(payload, indent=2))
+    tmp.replace(out / "sweep.json")

@@ -1,0 +1,259 @@
+"""python -m drwkv.sweep: grid expansion, spec files and checks (no Ray), then real sweeps on a local Ray
+instance, on a two-node ``ray.cluster_utils.Cluster``, and a sweep killed and run again."""
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from datagen import synthetic_dataset
+
+from drwkv.datasets import write_d4rl
+from drwkv.sweep.__main__ import build_parser, main, spec_from_args
+from drwkv.sweep.commands import get_command
+from drwkv.sweep.spec import check_same_sweep, expand, identity, load_spec, recipe_names, write_identity
+
+TRAIN = get_command("train")
+
+
+@pytest.fixture(scope="module")
+def dataset_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("data") / "synthetic.hdf5"
+    write_d4rl(synthetic_dataset(), path)
+    return path
+
+
+def tiny(data: Path, **extra) -> list[str]:
+    """Flags of a trial that trains in a second or two."""
+    settings = dict(dataset=data, embed_dim=16, n_layers=1, head_size=8, batch_size=8, updates=12,
+                    warmup_steps=3, eval_every=0, eval_episodes=2, checkpoint_every=4, log_every=2)
+    settings.update(extra)
+    argv = []
+    for key, value in settings.items():
+        argv += [f"--{key.replace('_', '-')}", *(value if isinstance(value, list) else [value])]
+    return [str(a) for a in argv]
+
+
+def trials_of(argv: list[str], out: Path, cpus: int = 1):
+    args = build_parser().parse_args(argv)
+    command = get_command(args.command)
+    return expand(spec_from_args(args, command), command, out, cpus)
+
+
+def read_rows(out: Path) -> list[dict]:
+    with (out / "results.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+# --- grids, spec files and checks (no Ray) -----------------------------------------------------------
+def test_grid_is_the_product_of_the_flags(dataset_file, tmp_path):
+    trials = trials_of(["train", "--out", str(tmp_path), *tiny(dataset_file, kind=["dt", "drwkv6"],
+                                                                seed=[0, 1, 2])], tmp_path, cpus=2)
+    assert [t.name for t in trials] == [f"kind={k}/seed={s}" for k in ("dt", "drwkv6") for s in (0, 1, 2)]
+    first = trials[0].config
+    assert (first.kind, first.seed, first.updates, first.embed_dim) == ("dt", 0, 12, 16)
+    assert first.out == str(tmp_path / "kind=dt" / "seed=0")
+    assert first.num_threads == 2  # torch threads follow --cpus-per-trial
+    assert first.progress is False  # no bars in trial.log
+
+
+def test_tuple_flags_take_one_comma_separated_list_per_value(tmp_path):
+    trials = trials_of(["lifelong", "--out", str(tmp_path), "--tasks", "0,1", "2,3", "--no-reset-optimizer"],
+                       tmp_path)
+    assert [t.config.tasks for t in trials] == [(0, 1), (2, 3)]
+    assert [t.name for t in trials] == ["tasks=0-1", "tasks=2-3"]
+    assert all(t.config.reset_optimizer is False for t in trials)
+
+
+@pytest.mark.parametrize("flag_values, message", [
+    (["--kind", "dt", "gpt"], "--kind 'gpt': unknown model kind"),
+    (["--updates", "10", "0"], "--updates 0: updates must be >= 1"),
+    (["--target-returns", "100", "nan"], "--target-returns (nan,): must be finite"),
+    (["--dataset", "no-such-dataset"], "--dataset 'no-such-dataset': unknown dataset"),
+])
+def test_a_bad_swept_value_is_rejected_before_anything_runs(dataset_file, tmp_path, capsys, flag_values, message):
+    argv = ["train", "--out", str(tmp_path / "sweep"), *tiny(dataset_file), *flag_values]
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "sweep").exists()
+
+
+def test_spec_files_and_recipes(dataset_file, tmp_path, capsys):
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({"command": "train", "settings": {"dataset": str(dataset_file), "updates": 5},
+                                "grid": {"kind": ["dt", "drwkv4"]}, "cases": [{"seed": 0}, {"seed": 3}],
+                                "run_dir": "{kind}/s{seed}"}))
+    trials = trials_of(["train", "--out", str(tmp_path), "--config", str(spec)], tmp_path)
+    assert [t.name for t in trials] == ["dt/s0", "drwkv4/s0", "dt/s3", "drwkv4/s3"]
+    # A flag replaces what the file says about its field.
+    trials = trials_of(["train", "--out", str(tmp_path), "--config", str(spec), "--kind", "drwkv6"], tmp_path)
+    assert [t.name for t in trials] == ["drwkv6/s0", "drwkv6/s3"]
+    for bad, message in [({"grid": {"kind": ["dt"]}, "sedd": 1}, "unknown key(s) ['sedd']"),
+                         ({"grid": {"knd": ["dt"]}}, "unknown setting(s) ['knd']"),
+                         ({"grid": {"updates": ["many"]}}, "--updates 'many': expected int"),
+                         ({"command": "lifelong"}, "is a 'lifelong' sweep")]:
+        spec.write_text(json.dumps(bad))
+        assert main(["train", "--out", str(tmp_path / "x"), "--config", str(spec)]) == 2
+        assert message in capsys.readouterr().err
+    spec.write_text(json.dumps({"settings": {"dataset": str(dataset_file)}, "grid": {"seed": [0, 1]},
+                                "run_dir": "{kind}"}))
+    with pytest.raises(ValueError, match="gives 'drwkv6' to two trials"):
+        trials_of(["train", "--out", str(tmp_path), "--config", str(spec)], tmp_path)
+    # The published recipes expand to the grids they describe.
+    sizes = {name: len(expand(load_spec(name, _command_of(name)), _command_of(name), tmp_path, 1))
+             for name in recipe_names()}
+    assert sizes == {"dclaw-throughput": 16, "lifelong": 11, "locomotion": 36}
+
+
+def _command_of(recipe: str):
+    return get_command(json.loads((Path(__file__).parents[1] / "drwkv" / "configs" / f"{recipe}.json")
+                                  .read_text())["command"])
+
+
+def test_an_out_holding_another_sweep_is_refused(dataset_file, tmp_path, capsys):
+    out = tmp_path / "sweep"
+    trials = trials_of(["train", "--out", str(out), *tiny(dataset_file, seed=[0, 1])], out)
+    write_identity(out, identity(TRAIN, trials), spec_from_args(build_parser().parse_args(["train", "--out", "x"]),
+                                                                TRAIN))
+    check_same_sweep(out, identity(TRAIN, trials))  # the same sweep: fine
+    more = trials_of(["train", "--out", str(out), *tiny(dataset_file, seed=[0, 1], updates=13)], out)
+    with pytest.raises(ValueError, match=r"other settings \(trial 'seed=0' changed updates: 12 -> 13\)"):
+        check_same_sweep(out, identity(TRAIN, more))
+    assert main(["train", "--out", str(out), *tiny(dataset_file, seed=[0, 1, 2])]) == 2
+    assert "holds a sweep with other settings (new trials ['seed=2'])" in capsys.readouterr().err
+
+
+def _fake_finished(trial, score: float) -> None:
+    trial.run_dir.mkdir(parents=True, exist_ok=True)
+    (trial.run_dir / "summary.json").write_text(json.dumps(
+        {"normalized_score": score, "success_rate": 0.5, "eval_return_mean": 10 * score, "wall_time_s": 1.0}))
+
+
+def test_finished_trials_are_not_run_again_and_summaries_average_the_seeds(dataset_file, tmp_path):
+    out = tmp_path / "sweep"
+    argv = ["train", "--out", str(out), *tiny(dataset_file, kind=["dt", "drwkv6"], seed=[0, 1]), "--quiet"]
+    trials = trials_of(argv, out)
+    for trial, score in zip(trials, [1.0, 3.0, 5.0, 5.0]):
+        _fake_finished(trial, score)
+    stamps = {t.name: (t.run_dir / "summary.json").stat().st_mtime_ns for t in trials}
+    assert main(argv) == 0  # nothing to train: Ray is not even started
+    assert {t.name: (t.run_dir / "summary.json").stat().st_mtime_ns for t in trials} == stamps
+    assert not any((t.run_dir / "checkpoint.pt").exists() for t in trials)
+    rows = read_rows(out)
+    assert [(r["kind"], r["seed"], r["status"], r["normalized_score"]) for r in rows] == [
+        ("dt", "0", "done", "1.0"), ("dt", "1", "done", "3.0"), ("drwkv6", "0", "done", "5.0"),
+        ("drwkv6", "1", "done", "5.0")]
+    summary = (out / "summary.md").read_text()
+    assert "| dt | 2 | 2.0 ± 1.0 | 0.50 ± 0.00 | 20.0 ± 10.0 | 1 ± 0 |" in summary
+    assert "| drwkv6 | 2 | 5.0 ± 0.0 |" in summary
+    assert (out / "summary.png").stat().st_size > 0
+
+
+def test_import_drwkv_does_not_import_ray():
+    code = "import sys, drwkv, drwkv.sweep, drwkv.sweep.spec; sys.exit('ray' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+# --- real sweeps -------------------------------------------------------------------------------------
+@pytest.fixture(scope="class")
+def local_ray():
+    """One local Ray instance for the class's sweeps (a sweep uses a Ray session it finds running)."""
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="class")
+def cluster():
+    """Two Ray nodes of one CPU each on this machine."""
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    yield cluster
+    cluster.shutdown()
+
+
+@pytest.mark.slow
+@pytest.mark.usefixtures("local_ray")
+class TestLocalRay:
+
+    def test_a_2x2_grid(self, dataset_file, tmp_path):
+        out = tmp_path / "sweep"
+        argv = ["train", "--out", str(out), *tiny(dataset_file, kind=["dt", "drwkv6"], seed=[0, 1])]
+        assert main(argv) == 0
+        rows = read_rows(out)
+        assert [r["status"] for r in rows] == ["done"] * 4
+        for row in rows:
+            run_dir = Path(row["run_dir"])
+            summary = json.loads((run_dir / "summary.json").read_text())
+            assert (summary["kind"], summary["seed"], summary["updates"]) == (row["kind"], int(row["seed"]), 12)
+            assert float(row["eval_return_mean"]) == pytest.approx(summary["eval_return_mean"])
+            assert "1 thread(s)" in (run_dir / "trial.log").read_text()
+        assert "| drwkv6 | 2 |" in (out / "summary.md").read_text()
+        stamps = {r["run_dir"]: (Path(r["run_dir"]) / "summary.json").stat().st_mtime_ns for r in rows}
+        assert main(argv) == 0  # again: nothing retrains
+        assert {d: (Path(d) / "summary.json").stat().st_mtime_ns for d in stamps} == stamps
+
+    def test_a_failing_trial_is_retried_once_then_reported(self, dataset_file, tmp_path, capsys):
+        broken = tmp_path / "broken.hdf5"
+        broken.write_bytes(b"not an hdf5 file")
+        out = tmp_path / "sweep"
+        assert main(["train", "--out", str(out), *tiny(dataset_file, dataset=[dataset_file, broken])]) == 1
+        good, bad = read_rows(out)
+        assert (good["status"], good["error"]) == ("done", "")
+        assert bad["status"] == "failed" and bad["error"]
+        log = (Path(bad["run_dir"]) / "trial.log").read_text()
+        assert log.count("--- ") == 2 and "Traceback" in log  # two attempts, each with its error
+        assert "failed after 2 attempts" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+class TestCluster:
+    def test_a_2x2_grid_on_two_nodes(self, cluster, dataset_file, tmp_path):
+        out = tmp_path / "sweep"
+        argv = ["train", "--out", str(out), "--address", cluster.address,
+                *tiny(dataset_file, kind=["dt", "drwkv6"], seed=[0, 1])]
+        assert main(argv) == 0
+        rows = read_rows(out)
+        assert [r["status"] for r in rows] == ["done"] * 4
+        nodes = {(Path(r["run_dir"]) / "trial.log").read_text().split("Ray node ")[1].split()[0] for r in rows}
+        assert len(nodes) == 2  # the trials ran on both nodes
+
+    def test_a_killed_sweep_resumes_and_retrains_nothing_finished(self, cluster, dataset_file, tmp_path):
+        out = tmp_path / "sweep"
+        argv = ["train", "--out", str(out), "--address", cluster.address, "--quiet",
+                *tiny(dataset_file, updates=[4, 150], seed=[0, 1], checkpoint_every=2)]
+        driver = subprocess.Popen([sys.executable, "-m", "drwkv.sweep", *argv], stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True)
+        short = [out / "updates=4" / f"seed={s}" for s in (0, 1)]
+        long = [out / "updates=150" / f"seed={s}" for s in (0, 1)]
+        deadline = time.monotonic() + 60
+        while not (all((d / "summary.json").exists() for d in short)
+                   and any((d / "checkpoint.pt").exists() for d in long)):
+            assert driver.poll() is None and time.monotonic() < deadline, driver.communicate()[0]
+            time.sleep(0.1)
+        driver.send_signal(signal.SIGTERM)
+        output = driver.communicate(timeout=60)[0]
+        assert driver.returncode == 128 + signal.SIGTERM, output
+        assert "resume with: python -m drwkv.sweep train" in output
+        statuses = {r["run_dir"]: r["status"] for r in read_rows(out)}
+        assert [statuses[str(d)] for d in short] == ["done", "done"]
+        assert not any(statuses[str(d)] == "done" for d in long)
+        stamps = {d: (d / "summary.json").stat().st_mtime_ns for d in short}
+        assert main(argv) == 0
+        assert {d: (d / "summary.json").stat().st_mtime_ns for d in short} == stamps
+        assert all(s == "done" for s in (r["status"] for r in read_rows(out)))
+        resumed = [d for d in long if "resuming" in (d / "trial.log").read_text()]
+        assert resumed, "no interrupted trial continued from its checkpoint"
+        for d in resumed:
+            assert json.loads((d / "summary.json").read_text())["updates"] == 150
