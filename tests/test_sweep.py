@@ -74,7 +74,7 @@ def test_tuple_flags_take_one_comma_separated_list_per_value(tmp_path):
 @pytest.mark.parametrize("flag_values, message", [
     (["--kind", "dt", "gpt"], "--kind 'gpt': unknown model kind"),
     (["--updates", "10", "0"], "--updates 0: updates must be >= 1"),
-    (["--target-returns", "100", "nan"], "--target-returns (nan,): must be finite"),
+    (["--target-returns", "100", "nan"], "--target-returns (nan,): target_returns entry must be a finite"),
     (["--dataset", "no-such-dataset"], "--dataset 'no-such-dataset': unknown dataset"),
 ])
 def test_a_bad_swept_value_is_rejected_before_anything_runs(dataset_file, tmp_path, capsys, flag_values, message):
@@ -96,7 +96,7 @@ def test_spec_files_and_recipes(dataset_file, tmp_path, capsys):
     assert [t.name for t in trials] == ["drwkv6/s0", "drwkv6/s3"]
     for bad, message in [({"grid": {"kind": ["dt"]}, "sedd": 1}, "unknown key(s) ['sedd']"),
                          ({"grid": {"knd": ["dt"]}}, "unknown setting(s) ['knd']"),
-                         ({"grid": {"updates": ["many"]}}, "--updates 'many': expected int"),
+                         ({"grid": {"updates": ["many"]}}, "--updates 'many': updates must be an int"),
                          ({"command": "lifelong"}, "is a 'lifelong' sweep")]:
         spec.write_text(json.dumps(bad))
         assert main(["train", "--out", str(tmp_path / "x"), "--config", str(spec)]) == 2

@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-import math
 import re
 import typing
 from dataclasses import dataclass, field
@@ -88,20 +87,11 @@ def field_hints(config_cls: type) -> dict[str, Any]:
     return {f.name: hints[f.name] for f in dataclasses.fields(config_cls)}
 
 
-def coerce(hint: Any, name: str, value: Any) -> Any:
-    """A JSON value as the field's type, or a one-line error naming the field and the value."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ValueError(f"{flag(name)} {value!r}: expected a list")
-        return tuple(coerce(args[0] if args else float, name, item) for item in value)
-    if args and type(None) in args:  # Optional[X]
-        return None if value is None else coerce(next(a for a in args if a is not type(None)), name, value)
-    ok = {bool: isinstance(value, bool), int: isinstance(value, int) and not isinstance(value, bool),
-          float: isinstance(value, (int, float)) and not isinstance(value, bool), str: isinstance(value, str)}
-    if not ok.get(hint, True):
-        raise ValueError(f"{flag(name)} {value!r}: expected {getattr(hint, '__name__', hint)}")
-    return float(value) if hint is float else value
+def as_field_value(hint: Any, value: Any) -> Any:
+    """A JSON list for a tuple setting becomes a tuple; everything else is checked by the config itself."""
+    if typing.get_origin(hint) is tuple and isinstance(value, list):
+        return tuple(value)
+    return value
 
 
 def value_text(value: Any) -> str:
@@ -158,16 +148,16 @@ def load_spec(text: str, command: Command) -> SweepSpec:
             raise ValueError(f"spec file {path}: {where}: {owned} is set by the sweep (--out)")
         return values
 
-    settings = {k: coerce(hints[k], k, v) for k, v in fields("settings", raw.get("settings", {})).items()}
+    settings = {k: as_field_value(hints[k], v) for k, v in fields("settings", raw.get("settings", {})).items()}
     grid = {}
     for name, values in fields("grid", raw.get("grid", {})).items():
         if not isinstance(values, list) or not values:
             raise ValueError(f"spec file {path}: grid.{name} must be a non-empty list of values")
-        grid[name] = [coerce(hints[name], name, v) for v in values]
+        grid[name] = [as_field_value(hints[name], v) for v in values]
     cases = raw.get("cases", [])
     if not isinstance(cases, list):
         raise ValueError(f"spec file {path}: cases must be a list of objects")
-    cases = [{k: coerce(hints[k], k, v) for k, v in fields(f"cases[{i}]", c).items()} for i, c in enumerate(cases)]
+    cases = [{k: as_field_value(hints[k], v) for k, v in fields(f"cases[{i}]", c).items()} for i, c in enumerate(cases)]
     preset = raw.get("preset")
     if preset is not None and preset not in command.presets:
         raise ValueError(f"spec file {path}: unknown preset {preset!r}; choose one of {', '.join(command.presets)}")
@@ -179,16 +169,12 @@ def load_spec(text: str, command: Command) -> SweepSpec:
 
 # --- expansion and checks ----------------------------------------------------------------------------
 def _make_config(command: Command, values: dict[str, Any], what: str):
+    """The run config's own start-up validation (types, finiteness, ranges), its error prefixed with the
+    swept values that caused it."""
     try:
         return command.config_cls(**values)
     except (ValueError, TypeError) as error:
         raise ValueError(f"{what}: {error}") from None
-
-
-def _check_finite(name: str, value: Any) -> None:
-    items = value if isinstance(value, tuple) else (value,)
-    if any(isinstance(v, float) and not math.isfinite(v) for v in items):
-        raise ValueError(f"{flag(name)} {value!r}: must be finite")
 
 
 def _check_datasets(command: Command, trial_values: dict[str, Any], config) -> None:
@@ -212,13 +198,10 @@ def expand(spec: SweepSpec, command: Command, out: Path, threads: int) -> list[T
     for name in [*base, *spec.axes()]:
         if name not in hints:
             raise ValueError(f"{flag(name)}: not a setting of {command.config_cls.__name__}")
-    for name, value in base.items():
-        _check_finite(name, value)
     _make_config(command, base, "settings")
     # Each swept value alone on the fixed settings: an error names the field and the value.
     for name, values in spec.grid.items():
         for value in values:
-            _check_finite(name, value)
             _make_config(command, {**base, name: value}, f"{flag(name)} {value!r}")
     axes = spec.axes()
     template = spec.run_dir or "/".join(f"{name}={{{name}}}" for name in axes) or "trial"
