@@ -17,7 +17,7 @@ from drwkv.sweep.commands import Command
 from drwkv.sweep.spec import Trial
 from drwkv.sweep.trials import error_line, run_trial
 
-STOP_GRACE_S = 30.0  # how long cancelled trials get to end before Ray is shut down
+STOP_GRACE_S = 5.0  # how long cancelled trials get to end before their workers are killed
 
 
 @dataclass
@@ -126,8 +126,10 @@ def run_trials(command: Command, trials: list[Trial], *, address: str | None = N
                 bar.write(f"stopping: cancelling {len(running)} running trial(s); they resume from their "
                           "checkpoints when the sweep is run again", file=sys.stderr)
                 for ref in running:
-                    ray.cancel(ref)
-                ray.wait(list(running), num_returns=len(running), timeout=STOP_GRACE_S)
+                    ray.cancel(ref)  # KeyboardInterrupt in the trial: a run that checkpoints on it does so
+                _, left = ray.wait(list(running), num_returns=len(running), timeout=STOP_GRACE_S)
+                for ref in left:
+                    ray.cancel(ref, force=True)  # the worker is killed; its trial resumes from its checkpoint
                 for trial in running.values():
                     outcomes[trial.name].status = "interrupted"
         finally:
