@@ -3,6 +3,7 @@
 #include <Python.h>
 #include <torch/library.h>
 
+#include "rwkv_step.h"
 #include "token_mix.h"
 #include "wkv.h"
 
@@ -31,6 +32,10 @@ TORCH_LIBRARY(drwkv, m) {
   m.def(
       "token_mix_backward(Tensor x, Tensor prev, Tensor mix, Tensor? lora, Tensor grad_out)"
       " -> (Tensor, Tensor, Tensor, Tensor)");
+  m.def("rwkv_pack(Tensor[] params, int[] dims, float[] scalars) -> Tensor");
+  m.def(
+      "rwkv_step(Tensor[] params, Tensor(a!) packed, Tensor(b!)[] state, Tensor returns_to_go, Tensor observations,"
+      " Tensor timesteps, Tensor? actions, Tensor? action_timesteps) -> Tensor");
 }
 
 TORCH_LIBRARY_IMPL(drwkv, CPU, m) {
@@ -42,4 +47,6 @@ TORCH_LIBRARY_IMPL(drwkv, CPU, m) {
   m.impl("wkv6_backward", &drwkv::wkv6_backward);
   m.impl("token_mix_forward", &drwkv::token_mix_forward);
   m.impl("token_mix_backward", &drwkv::token_mix_backward);
+  m.impl("rwkv_pack", &drwkv::rwkv_pack);
+  m.impl("rwkv_step", &drwkv::rwkv_step);
 }

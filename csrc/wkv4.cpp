@@ -369,6 +369,23 @@ void backward_all(const Inputs<scalar_t>& in, const Grads<scalar_t>& g, scalar_t
 
 }  // namespace
 
+template <typename scalar_t>
+void wkv4_scan_in_place(const scalar_t* k, const scalar_t* v, const scalar_t* w, const scalar_t* u, int64_t T,
+                        int64_t C, scalar_t* state, scalar_t* y) {
+  constexpr int W = kLanes<scalar_t>;
+  const Inputs<scalar_t> in{k, v, w, u, state, 1, T, C};
+  // scan_block reads a block's state into registers before it writes any of it back, so the state may be
+  // read and written in place.
+  for (int64_t c0 = 0; c0 < C; c0 += W) {
+    scan_block<Scan::kOutput>(in, 0, c0, state + c0, C, 0, T, y, state, static_cast<scalar_t*>(nullptr),
+                              static_cast<const scalar_t*>(nullptr));
+  }
+}
+template void wkv4_scan_in_place<float>(const float*, const float*, const float*, const float*, int64_t, int64_t,
+                                        float*, float*);
+template void wkv4_scan_in_place<double>(const double*, const double*, const double*, const double*, int64_t,
+                                         int64_t, double*, double*);
+
 std::tuple<at::Tensor, at::Tensor> wkv4_forward(const at::Tensor& k_in, const at::Tensor& v_in,
                                                 const at::Tensor& w_in, const at::Tensor& u_in,
                                                 const at::Tensor& state_in) {

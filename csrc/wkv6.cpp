@@ -15,6 +15,7 @@ namespace drwkv {
 namespace {
 
 using wkv56::AlignedBuffer;
+using wkv56::dispatch_head_size;
 using wkv56::Inputs;
 
 // Below this many state-element updates (pairs * T * N * N) a call runs on the calling thread: the
@@ -75,18 +76,6 @@ void for_each_pair(int64_t pairs, int64_t work, MakeScratch make_scratch, Body b
     auto scratch = make_scratch();
 #pragma omp for schedule(dynamic, 1)
     for (int64_t p = 0; p < pairs; ++p) body(p, scratch);
-  }
-}
-
-// Calls f(std::integral_constant<int, NC>) with NC = N if N is one of the head sizes compiled as a
-// constant (the row loops then unroll into registers), else NC = 0 (head size known at run time).
-template <typename F>
-void dispatch_head_size(int64_t N, F&& f) {
-  switch (N) {
-    case 64: f(std::integral_constant<int, 64>{}); break;
-    case 32: f(std::integral_constant<int, 32>{}); break;
-    case 128: f(std::integral_constant<int, 128>{}); break;
-    default: f(std::integral_constant<int, 0>{}); break;
   }
 }
 

@@ -15,6 +15,7 @@
 #include <cstdint>
 #include <cstdlib>
 #include <new>
+#include <type_traits>
 #include <utility>
 
 namespace drwkv {
@@ -151,6 +152,18 @@ struct Simd {
 // vectors per row (more would spill registers).
 template <typename scalar_t, int NC>
 constexpr bool kRegisterRows = NC > 0 && NC % Simd<scalar_t>::lanes == 0 && NC / Simd<scalar_t>::lanes <= 8;
+
+// Calls f(std::integral_constant<int, NC>) with NC = N if N is one of the head sizes compiled as a
+// constant (the row loops then unroll into registers), else NC = 0 (head size known at run time).
+template <typename F>
+void dispatch_head_size(int64_t N, F&& f) {
+  switch (N) {
+    case 64: f(std::integral_constant<int, 64>{}); break;
+    case 32: f(std::integral_constant<int, 32>{}); break;
+    case 128: f(std::integral_constant<int, 128>{}); break;
+    default: f(std::integral_constant<int, 0>{}); break;
+  }
+}
 
 // Forward scan of pair (b, h). S holds the initial state on entry and the final state on exit.
 // Scratch: ew, d of N each.

@@ -17,3 +17,13 @@ def restore_num_threads():
     threads = torch.get_num_threads()
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture
+def one_thread():
+    """One intra-op thread for the test (then the old count back): tiny tensors gain nothing from threads,
+    and on a shared machine OpenMP threads that wait for a busy core make the tests several times slower."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

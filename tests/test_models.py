@@ -20,14 +20,7 @@ SMALL = dict(embed_dim=32, n_layers=2, n_heads=2, head_size=16, mix_lora_rank=8,
 RWKV_KINDS = [k for k in KINDS if k != "dt"]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    # Tiny tensors: threading only adds synchronisation, and on a shared machine OpenMP threads that
-    # wait for a busy core make these tests several times slower.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def small_model(kind, seed=0, dtype=torch.float64, perturb=True, **overrides):
@@ -87,7 +80,8 @@ def test_window_step_equals_the_parallel_forward_on_the_last_k_steps(kind):
     # and beyond the first K steps the window differs from the full-history cache (it really forgets)
     full, _ = step_through(model, states, actions, rtg, timesteps)
     assert (full[:, K:] - stepped[:, K:]).abs().max() > 1e-6
-    assert state.numel() == 2 * 3 * K * SMALL["embed_dim"]  # 3K - 1 window tokens + the pending action
+    # 3K - 1 window tokens and the pending action (kept as the action, embedded by the next step)
+    assert state.numel() == 2 * ((3 * K - 1) * SMALL["embed_dim"] + ACT_DIM)
 
 
 @pytest.mark.parametrize("kind", RWKV_KINDS)

@@ -25,11 +25,19 @@ def make_model(kind: str, state_dim: int, act_dim: int, **config) -> DecisionMod
 
 def load_model(path, map_location="cpu") -> DecisionModel:
     """Rebuilds a model saved with ``model.save(path)``: same config, same weights, same dtype."""
-    checkpoint = torch.load(path, map_location=map_location, weights_only=True)
+    try:
+        checkpoint = torch.load(path, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as error:  # truncated or garbled files fail inside torch.load in many ways
+        raise ValueError(f"{path} is not a readable drwkv.models checkpoint ({type(error).__name__}: {error})") from error
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a drwkv.models checkpoint (expected format {CHECKPOINT_FORMAT!r})")
-    model = DecisionModel(ModelConfig.from_dict(checkpoint["config"]))
-    state_dict = checkpoint["state_dict"]
-    model.to(next(iter(state_dict.values())).dtype)
-    model.load_state_dict(state_dict)
+    try:
+        model = DecisionModel(ModelConfig.from_dict(checkpoint["config"]))
+        state_dict = checkpoint["state_dict"]
+        model.to(next(iter(state_dict.values())).dtype)
+        model.load_state_dict(state_dict)
+    except (KeyError, TypeError, RuntimeError, StopIteration, AttributeError) as error:
+        raise ValueError(f"{path}: its config and weights do not make a model ({type(error).__name__}: {error})") from error
     return model

@@ -12,6 +12,9 @@ Two ways to run the same weights:
 
   For Decision-RWKV the state has a fixed size; for DT it is a key/value cache (or a token window).
   Stepping through an episode gives the actions of the parallel forward over it (tests/test_models.py).
+  Decision-RWKV steps run as one fused C++ op per action (``fused.py``) wherever it applies (CPU,
+  float32/float64, no active dropout); ``step(..., fused=False)`` runs the Python reference path.
+  States are updated in place: always continue with the state a call returns.
 
 Padding convention: padded steps go on the RIGHT (real steps first), marked 0 in ``padding_mask``.
 All backbones are causal, so positions after the real ones cannot influence them; padded inputs are also
@@ -20,6 +23,8 @@ model it would change the state the real steps start from.
 """
 from __future__ import annotations
 
+import copy
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,6 +33,7 @@ from torch import nn
 
 from drwkv.models.config import ModelConfig
 from drwkv.models.embedding import ActionHead, TrajectoryEmbedding
+from drwkv.models.fused import FusedStep, fused_step_unavailable
 from drwkv.models.rwkv import RWKVBackbone
 from drwkv.models.transformer import CausalSelfAttention, TransformerBackbone
 
@@ -39,16 +45,19 @@ class InferenceState:
     """What ``step``/``push_action`` carry between calls.
 
     ``backbone``: the RWKV per-layer states (fixed size) or DT's cache/window; ``timesteps``: the
-    timestep of the step whose action is awaited (the action token needs its timestep embedding);
-    ``pending``: the embedded action token a_t, fed to the backbone together with R_{t+1}, s_{t+1} by the
-    next ``step`` - one backbone call per action instead of two, the same result.
-    DT's cache is updated in place; always continue with the state a call returns.
+    timestep of the step whose action is awaited or pending; ``pending_action``: the action a_t pushed
+    after that step, fed to the backbone (as a token) together with R_{t+1}, s_{t+1} by the next
+    ``step`` - one backbone call per action instead of two, the same result. ``owner`` identifies the
+    model whose ``initial_state`` made it. The backbone state is updated in place (the fused RWKV step,
+    DT's cache); always continue with the state a call returns, and branch a history with
+    ``copy.deepcopy(state)`` (the copy still belongs to the same model).
     """
 
     backbone: Any
     timesteps: torch.Tensor | None = None
     awaiting_action: bool = False
-    pending: torch.Tensor | None = None
+    pending_action: torch.Tensor | None = None
+    owner: object = None
 
     def numel(self) -> int:
         """Number of numbers held (fixed for Decision-RWKV, growing with the history for a DT cache)."""
@@ -56,7 +65,11 @@ class InferenceState:
             held = sum(t.numel() for layer in self.backbone for t in layer)
         else:
             held = self.backbone.numel()
-        return held + (0 if self.pending is None else self.pending.numel())
+        return held + (0 if self.pending_action is None else self.pending_action.numel())
+
+    def __deepcopy__(self, memo):
+        fields = {f.name: copy.deepcopy(getattr(self, f.name), memo) for f in dataclasses.fields(self) if f.name != "owner"}
+        return InferenceState(**fields, owner=self.owner)
 
 
 class DecisionModel(nn.Module):
@@ -68,6 +81,15 @@ class DecisionModel(nn.Module):
         self.backbone = TransformerBackbone(c) if c.kind == "dt" else RWKVBackbone(c)
         self.head = ActionHead(c.embed_dim, c.act_dim, c.max_action)
         self.apply(_init_weights)
+        self._fused: FusedStep | None = None  # packed on the first fused step
+        self._state_owner = object()  # marks the states this model makes (a copy of the model gets its own)
+        # load_state_dict(assign=True) may put new Parameter objects in place: pack from those.
+        self.register_load_state_dict_post_hook(_drop_packed_weights)
+
+    def _apply(self, fn, *args, **kwargs):
+        # .to(), .double(), ...: parameters may change dtype, device or identity; pack again from them.
+        self._fused = None
+        return super()._apply(fn, *args, **kwargs)
 
     # ------------------------------------------------------------------------------------------------
     # Parallel forward (training, and recomputing a history)
@@ -111,11 +133,18 @@ class DecisionModel(nn.Module):
         re-run the backbone over them from scratch each step; None keeps DT's cache of everything or
         carries the RWKV state through the episode."""
         p = next(self.parameters())
-        return InferenceState(self.backbone.initial_state(batch_size, p.dtype, p.device, window))
+        return InferenceState(self.backbone.initial_state(batch_size, p.dtype, p.device, window),
+                              owner=self._state_owner)
 
     @torch.inference_mode()
-    def step(self, state: InferenceState, returns_to_go, states, timesteps):
-        """Feeds R_t and s_t; returns (a_t (B, act_dim), state). Inputs (B,), (B, state_dim), (B,)."""
+    def step(self, state: InferenceState, returns_to_go, states, timesteps, fused: bool | None = None):
+        """Feeds R_t and s_t; returns (a_t (B, act_dim), state). Inputs (B,), (B, state_dim), (B,).
+
+        ``fused``: None (default) takes the fused C++ step when it applies (Decision-RWKV carrying its
+        state, not a window; CPU, float32/float64, ``wkv_impl="ops"``, no active dropout), True requires it,
+        False runs the Python reference path. Non-finite inputs raise ValueError before the state is touched.
+        """
+        self._check_owner(state, "step")
         if state.awaiting_action:
             raise RuntimeError("step: the previous step's action has not been pushed (call push_action first)")
         B, S = states.shape if states.dim() == 2 else (None, None)
@@ -126,16 +155,28 @@ class DecisionModel(nn.Module):
                 f"step: returns_to_go and timesteps must be (B,) with B={B}, got "
                 f"{tuple(returns_to_go.shape)} and {tuple(timesteps.shape)}"
             )
+        pending, pending_t = state.pending_action, state.timesteps if state.pending_action is not None else None
+        if fused and not isinstance(state.backbone, list):
+            raise ValueError("step(fused=True): the fused step carries the state; this one is a token window")
+        if isinstance(state.backbone, list) and self._takes_fused_step(fused):  # not a TokenWindow
+            # The op checks timesteps and finiteness, before it touches the state.
+            actions = self._fused(state.backbone, returns_to_go, states, timesteps, pending, pending_t)
+            return actions, InferenceState(state.backbone, timesteps, awaiting_action=True, owner=state.owner)
         _check_timesteps(timesteps)
+        for name, x in (("states", states), ("returns_to_go", returns_to_go), ("pending actions", pending)):
+            if x is not None and not torch.isfinite(x).all():
+                raise ValueError(f"step: {name} contain NaN or inf")
         tokens = self.embedding.return_and_state(returns_to_go.view(B, 1), states, timesteps)
-        if state.pending is not None:
-            tokens = torch.cat([state.pending, tokens], dim=1)
+        if pending is not None:
+            tokens = torch.cat([self.embedding.action(pending, pending_t), tokens], dim=1)
         out, backbone = self.backbone.step(tokens, state.backbone)
-        return self.head(out[:, -1]), InferenceState(backbone, timesteps, awaiting_action=True)
+        return self.head(out[:, -1]), InferenceState(backbone, timesteps, awaiting_action=True, owner=state.owner)
 
     @torch.inference_mode()
     def push_action(self, state: InferenceState, actions) -> InferenceState:
-        """Feeds a_t (B, act_dim), the action actually taken at the last ``step``."""
+        """Feeds a_t (B, act_dim), the action actually taken at the last ``step`` (copied: the caller may
+        reuse its tensor)."""
+        self._check_owner(state, "push_action")
         if not state.awaiting_action:
             raise RuntimeError("push_action: no step is waiting for its action (call step first)")
         if actions.shape != (state.timesteps.shape[0], self.config.act_dim):
@@ -143,7 +184,29 @@ class DecisionModel(nn.Module):
                 f"push_action: actions must be (B, {self.config.act_dim}) with B={state.timesteps.shape[0]}, "
                 f"got {tuple(actions.shape)}"
             )
-        return InferenceState(state.backbone, pending=self.embedding.action(actions, state.timesteps))
+        dtype = self._fused.dtype if self._fused is not None else self.embedding.timestep.weight.dtype
+        return InferenceState(state.backbone, state.timesteps, pending_action=actions.to(dtype, copy=True),
+                              owner=state.owner)
+
+    def _check_owner(self, state: InferenceState, op: str) -> None:
+        if not isinstance(state, InferenceState):
+            raise TypeError(f"{op}: state must be an InferenceState from initial_state, got {type(state).__name__}")
+        if state.owner is not self._state_owner:
+            raise ValueError(f"{op}: the state was made by another model; start from this model's initial_state")
+
+    def _takes_fused_step(self, fused: bool | None) -> bool:
+        if fused is False:
+            return False
+        if self._fused is not None and not self.training:  # the common case, decided without a scan
+            return True
+        reason = fused_step_unavailable(self)
+        if reason is not None:
+            if fused:
+                raise ValueError(f"step(fused=True): {reason}")
+            return False
+        if self._fused is None:
+            self._fused = FusedStep(self)
+        return True
 
     # ------------------------------------------------------------------------------------------------
     # Checkpoints
@@ -207,6 +270,10 @@ def weight_decay_groups(model: nn.Module, weight_decay: float, scope: str = "mat
         matrix = param.dim() >= 2 and "timestep" not in name and name.rsplit(".", 1)[-1] not in RWKV_NO_DECAY
         (decay if scope == "all" or matrix else no_decay).append(param)
     return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+
+
+def _drop_packed_weights(module, incompatible_keys) -> None:
+    module._fused = None
 
 
 def _check_timesteps(timesteps):

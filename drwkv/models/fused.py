@@ -1,0 +1,103 @@
+"""The fused recurrent step of a Decision-RWKV model: one C++ op per action (``torch.ops.drwkv.rwkv_step``).
+
+The Python step runs about 30 small PyTorch ops per layer, and at batch 1 nearly all of its time is per-op
+dispatch. The op (csrc/rwkv_step.cpp) runs the whole action - the embedding of a_{t-1}, R_t and s_t,
+every block, the action head - on weights packed once into the layout its matmul kernel streams, and
+updates the recurrent state in place. ``DecisionModel.step`` uses it by default where it applies; the
+Python path stays the reference (``step(..., fused=False)``).
+
+The op receives the parameters on every call, in the order below (it checks each one's shape), and
+compares their version counters and storage with those recorded at packing: any change - an optimiser
+step, ``load_state_dict``, an in-place edit - re-packs before the step. Packing again after a dtype
+change is this module's job (the op cannot change its buffer's dtype).
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from drwkv import _extension  # noqa: F401  (loads the C++ library, which defines torch.ops.drwkv)
+
+__all__ = ["FusedStep", "fused_step_unavailable", "packing_order"]
+
+_EMBEDDING = ("return_proj.weight", "return_proj.bias", "state_proj.weight", "state_proj.bias",
+              "action_proj.weight", "action_proj.bias", "timestep.weight", "norm.weight", "norm.bias")
+_HEAD = ("norm.weight", "norm.bias", "proj.weight", "proj.bias")
+_TIME_MIX = {
+    "drwkv4": ("att.mix", "att.time_decay", "att.time_first", "att.kvr.weight", "att.output.weight"),
+    "drwkv5": ("att.mix", "att.time_decay", "att.time_first", "att.rkvg.weight", "att.ln_x.weight",
+               "att.ln_x.bias", "att.output.weight"),
+    "drwkv6": ("att.mix_x", "att.mix", "att.mix_w1", "att.mix_w2", "att.time_decay", "att.decay_w1",
+               "att.decay_w2", "att.time_first", "att.rkvg.weight", "att.ln_x.weight", "att.ln_x.bias",
+               "att.output.weight"),
+}
+_CHANNEL_MIX = ("ln2.weight", "ln2.bias", "ffn.mix", "ffn.key.weight", "ffn.value.weight", "ffn.receptance.weight")
+_VERSIONS = {"drwkv4": 4, "drwkv5": 5, "drwkv6": 6}
+_DTYPES = (torch.float32, torch.float64)
+
+_pack = torch.ops.drwkv.rwkv_pack.default
+_step = torch.ops.drwkv.rwkv_step.default
+
+
+@torch.library.register_fake("drwkv::rwkv_step")
+def _fake_step(params, packed, state, returns_to_go, observations, timesteps, actions, action_timesteps):
+    act_dim = params[len(_EMBEDDING) + 2].shape[0]  # head.proj.weight (A, C)
+    return observations.new_empty((observations.shape[0], act_dim))
+
+
+def packing_order(model) -> list[tuple[str, nn.Parameter]]:
+    """(name, parameter) in the order rwkv_pack reads them: embedding, head, then each block."""
+    kind = model.config.kind
+    named = [(f"embedding.{n}", model.embedding.get_parameter(n)) for n in _EMBEDDING]
+    named += [(f"head.{n}", model.head.get_parameter(n)) for n in _HEAD]
+    for i, block in enumerate(model.backbone.blocks):
+        for n in ("ln1.weight", "ln1.bias", *_TIME_MIX[kind], *_CHANNEL_MIX):
+            named.append((f"backbone.blocks.{i}.{n}", block.get_parameter(n)))
+    return named
+
+
+def fused_step_unavailable(model) -> str | None:
+    """Why ``model`` cannot take the fused step right now, or None if it can."""
+    c = model.config
+    if c.kind not in _VERSIONS:
+        return f"the fused step is for Decision-RWKV kinds, not {c.kind!r}"
+    if c.wkv_impl != "ops":
+        return f"wkv_impl={c.wkv_impl!r} asks for the Python reference loops"
+    p = model.embedding.timestep.weight
+    if p.device.type != "cpu" or p.dtype not in _DTYPES:
+        return f"the fused step runs on CPU in float32/float64, the model is {p.dtype} on {p.device}"
+    if model.training and any(m.p > 0 for m in model.modules() if isinstance(m, nn.Dropout)):
+        return "dropout is active (model.train()); call model.eval()"
+    return None
+
+
+class FusedStep:
+    """The packed weights of one model, and the call into the op."""
+
+    def __init__(self, model):
+        c = model.config
+        self.params = [p for _, p in packing_order(model)]
+        blocks = model.backbone.blocks
+        heads, head_size = (c.n_wkv_heads, c.head_size) if c.kind != "drwkv4" else (0, 0)
+        v6 = c.kind == "drwkv6"
+        self.dims = [_VERSIONS[c.kind], c.n_layers, c.embed_dim, heads, head_size,
+                     blocks[0].ffn.key.weight.shape[0],  # the channel mix's hidden size, from the weights
+                     c.mix_lora_rank if v6 else 0, c.decay_lora_rank if v6 else 0,
+                     c.state_dim, c.act_dim, c.max_ep_len]
+        self.scalars = [float(model.head.max_action), model.embedding.norm.eps, model.head.norm.eps]
+        for block in blocks:
+            group_eps = block.att.ln_x.eps if c.kind != "drwkv4" else 0.0
+            self.scalars += [block.ln1.eps, block.ln2.eps, group_eps]
+        self.packed: torch.Tensor | None = None
+        self.dtype: torch.dtype | None = None
+
+    def __call__(self, backbone_state, returns_to_go, states, timesteps, actions=None, action_timesteps=None):
+        """a_t (B, A); ``backbone_state`` (per layer: token-shift input, WKV state, token-shift input) is
+        updated in place. ``actions``/``action_timesteps``: the pending a_{t-1} and its timestep, or None."""
+        dtype = self.params[0].dtype
+        if dtype != self.dtype:
+            self.packed, self.dtype = _pack(self.params, self.dims, self.scalars), dtype
+        if states.dtype != dtype:  # e.g. float32 observations for a float64 model
+            states, returns_to_go = states.to(dtype), returns_to_go.to(dtype)
+        flat = [t for layer in backbone_state for t in layer]
+        return _step(self.params, self.packed, flat, returns_to_go, states, timesteps, actions, action_timesteps)
