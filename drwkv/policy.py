@@ -36,10 +36,12 @@ class Policy:
 
     ``action_low``/``action_high`` (optional): bounds the actions are clipped to before they are taken
     and fed back to the model, as the evaluator clips them to the environment's action space.
+    ``window``: re-run the last ``window`` steps each action instead of carrying the state (DT always
+    keeps its training context K; a run's ``eval_mode`` "window" does the same for Decision-RWKV).
     """
 
     def __init__(self, model: DecisionModel, state_mean, state_std, reward_scale: float, target_return: float,
-                 action_low=None, action_high=None):
+                 action_low=None, action_high=None, window: int | None = None):
         c = model.config
         self.model = model.eval()
         self.state_mean = _vector("state_mean", state_mean, c.state_dim)
@@ -53,8 +55,8 @@ class Policy:
         if (bounds[0] is None) != (bounds[1] is None):
             raise ValueError("Policy: give both action_low and action_high, or neither")
         self.action_low, self.action_high = bounds
-        # DT attends over the context it was trained with; Decision-RWKV carries its state (as evaluated).
-        self._window = c.context_len if c.kind == "dt" else None
+        # DT attends over the context it was trained with; Decision-RWKV carries its state unless asked.
+        self._window = c.context_len if c.kind == "dt" and window is None else window
         self.reset()
 
     @classmethod
@@ -75,10 +77,11 @@ class Policy:
             mean, std, reward_scale = normalizer["mean"], normalizer["std"], saved["reward_scale"]
             if target_return is None:
                 target_return = saved["target_returns"][0]
+            window = model.config.context_len if saved.get("eval_mode") == "window" else None
         except (ValueError, KeyError, IndexError, TypeError) as error:
             raise ValueError(f"Policy.load: {policy_path} is not a valid policy file "
                              f"({type(error).__name__}: {error})") from error
-        return cls(model, mean, std, reward_scale, target_return, action_low, action_high)
+        return cls(model, mean, std, reward_scale, target_return, action_low, action_high, window)
 
     @property
     def state_dim(self) -> int:

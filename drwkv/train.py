@@ -80,7 +80,7 @@ def run(config: TrainConfig) -> dict:
     write_json(out / "config.json", config.to_dict())
     write_json(out / "policy.json", {"normalizer": run_.normalizer.to_dict(), "reward_scale": config.reward_scale,
                                      "target_returns": list(run_.target_returns), "env_id": dataset.metadata.env_id,
-                                     "dataset": dataset.summary()})
+                                     "eval_mode": config.eval_mode, "dataset": dataset.summary()})
     train_log = CsvLog(out / "metrics.csv", ["step", "loss", "lr", "elapsed_s"], resume_step)
     eval_log = CsvLog(out / "eval.csv", ["step", "target_return", "return_mean", "return_std", "normalized_score",
                                          "normalized_std", "success_rate", "episodes"], resume_step)
