@@ -156,9 +156,12 @@ class DecisionModel(nn.Module):
                 f"{tuple(returns_to_go.shape)} and {tuple(timesteps.shape)}"
             )
         pending, pending_t = state.pending_action, state.timesteps if state.pending_action is not None else None
-        if fused and not isinstance(state.backbone, list):
-            raise ValueError("step(fused=True): the fused step carries the state; this one is a token window")
-        if isinstance(state.backbone, list) and self._takes_fused_step(fused):  # not a TokenWindow
+        use_fused = self._takes_fused_step(fused)
+        if use_fused and not isinstance(state.backbone, list):  # a TokenWindow: re-run by the Python path
+            if fused:
+                raise ValueError("step(fused=True): the fused step carries the state; this state is a token window")
+            use_fused = False
+        if use_fused:
             # The op checks timesteps and finiteness, before it touches the state.
             actions = self._fused(state.backbone, returns_to_go, states, timesteps, pending, pending_t)
             return actions, InferenceState(state.backbone, timesteps, awaiting_action=True, owner=state.owner)
