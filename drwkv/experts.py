@@ -35,6 +35,7 @@ from drwkv.datasets.cache import cache_dir
 from drwkv.datasets.registry import POLICY_DIR, env_keys, gym_id, make_env, policy_path
 from drwkv.datasets.rollouts import random_policy_returns, rollout
 from drwkv.datasets.sac_actor import SquashedGaussianActor
+from drwkv.training.interrupts import Interrupted, pending, stop_on_signals
 
 # Evaluation episodes use their own seed block, far from the dataset builds' (seed 0, 1, ...).
 EVAL_SEED = 999
@@ -111,6 +112,7 @@ def _callbacks(args, workdir: Path, progress: dict):
             self.successes: deque = deque(maxlen=20)
             self.last_time = time.perf_counter()
             self.stop_reason = None
+            self.interrupted_by = None  # a SIGINT / SIGTERM: checkpoint, then stop
 
         def _on_step(self) -> bool:
             self.bar.update(self.training_env.num_envs)
@@ -133,6 +135,11 @@ def _callbacks(args, workdir: Path, progress: dict):
                 if self.check_stop():
                     self.checkpoint()
                     return False
+            if (signum := pending()) is not None:
+                if steps % args.checkpoint_every:
+                    self.checkpoint()
+                self.interrupted_by = signum
+                return False
             return True
 
         def checkpoint(self) -> None:
@@ -342,9 +349,14 @@ def train(args) -> dict:
         if remaining > 0 and not progress.get("stopped"):
             callback = _callbacks(args, workdir, progress)
             started_steps, started = model.num_timesteps, time.perf_counter()
-            model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False)
+            with stop_on_signals():
+                model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False)
             progress["last_session_steps_per_second"] = (
                 (model.num_timesteps - started_steps) / (time.perf_counter() - started))
+            if callback.interrupted_by is not None:
+                env.close()
+                raise Interrupted(callback.interrupted_by, f"at step {model.num_timesteps:,} of {args.steps:,} "
+                                                           f"(checkpoint in {workdir})")
             if not progress.get("stopped"):
                 callback.checkpoint()
         actor = actor_from_sb3(model)
@@ -668,7 +680,11 @@ def main(argv: list[str] | None = None) -> int:
             args.eval_every = 0
         if args.stop_success is not None and args.target_success is None:
             args.target_success = 0.9
-        train(args)
+        try:
+            train(args)
+        except Interrupted as stop:
+            print(stop.report("drwkv.experts", argv), file=sys.stderr)
+            return stop.exit_code
     elif args.command == "levels":
         args.argv = argv
         select_levels(args)

@@ -17,19 +17,23 @@ protocol (see PRESETS); ``--eval-mode window|recurrent`` chooses how DRWKV acts 
 """
 from __future__ import annotations
 
+import json
 import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from drwkv.datasets.registry import DCLAW_VALVES
 from drwkv.mixed_precision import check_precision
-from drwkv.models.config import KINDS
 from drwkv.training.assembly import assemble_run
-from drwkv.training.config import DCLAW_EVAL_NOISE, check_dclaw_eval_noise, check_recipe, config_from_args
+from drwkv.training.config import (DCLAW_EVAL_NOISE, check_at_least, check_field_types, check_learning_settings,
+                                   check_recipe, config_from_args)
 from drwkv.training.evaluation import eval_env_kwargs, evaluate
 from drwkv.training.ewc import EWC
+from drwkv.training.interrupts import Interrupted, pending, stop_on_signals
 from drwkv.training.lifelong_metrics import j_lrl, transfer_metrics
 from drwkv.training.replay import POLICIES, ReplayBuffer
 from drwkv.training.run_dir import check_resumable, write_json
@@ -92,11 +96,11 @@ class LifelongConfig:
     progress: bool = True
 
     def __post_init__(self):
-        self.tasks = tuple(int(t) for t in self.tasks)
-        self.datasets = tuple(str(d) for d in self.datasets)
+        check_field_types(self)
+        self.tasks = tuple(self.tasks)
+        self.datasets = tuple(self.datasets)
         self.betas = tuple(float(b) for b in self.betas)
-        if self.kind not in KINDS:
-            raise ValueError(f"unknown model kind {self.kind!r}; choose one of {', '.join(KINDS)}")
+        check_learning_settings(self)
         if self.strategy not in STRATEGIES:
             raise ValueError(f"unknown strategy {self.strategy!r}; choose one of {', '.join(STRATEGIES)}")
         if self.replay_policy not in POLICIES:
@@ -107,12 +111,17 @@ class LifelongConfig:
             raise ValueError(f"tasks must be a non-empty order without repeats, got {self.tasks}")
         if self.datasets and len(self.datasets) != len(self.tasks):
             raise ValueError(f"give one dataset per task: {len(self.tasks)} tasks, {len(self.datasets)} datasets")
-        check_dclaw_eval_noise(self.dclaw_eval_noise)
         check_precision(self.precision)
         check_recipe(self)
         if self.state_carry:
             raise ValueError("state_carry is for single-task training (drwkv.train): lifelong batches mix "
                              "tasks and replayed segments, which have no episode lanes to walk")
+        unknown = [t for t in self.tasks if t not in DCLAW_VALVES]
+        if unknown and not self.datasets:  # every task is checked before any dataset is built
+            raise ValueError(f"no D'Claw valve {', '.join(f'T{t}' for t in unknown)}: the tasks are the valves "
+                             f"T{DCLAW_VALVES[0]}..T{DCLAW_VALVES[-1]} (or pass --datasets, one per task)")
+        check_at_least(self, 0, "ewc_strength")
+        check_at_least(self, 1, "ewc_batches")
         if not 0.0 <= self.replay_fraction < 1.0:
             raise ValueError(f"replay_fraction must be in [0, 1), got {self.replay_fraction}")
         for name in ("updates_per_task", "batch_size", "eval_episodes", "replay_capacity", "dataset_episodes"):
@@ -199,7 +208,8 @@ class LifelongRun:
         for j in range(len(c.tasks)):
             result = evaluate(self.trainer.model, self.env_ids[j], self.normalizers[j], c.reward_scale,
                               self.targets[j], c.eval_episodes, c.eval_seed,
-                              eval_env_kwargs(self.env_ids[j], c.dclaw_eval_noise), c.eval_mode)
+                              eval_env_kwargs(self.env_ids[j], c.dclaw_eval_noise,
+                                              self.datasets[j].metadata.env_make_kwargs()), c.eval_mode)
             self.returns[stage, j] = result.return_mean
             if result.successes is None:
                 raise ValueError(f"environment {self.env_ids[j]} reports no success; lifelong scores need it")
@@ -208,16 +218,18 @@ class LifelongRun:
 
     # --- checkpoints and results ---------------------------------------------------------------------
     def save(self, out: Path) -> None:
-        extra = {"stages_done": self.stages_done, "returns": self.returns, "success": self.success,
-                 "buffer": self.buffer.state_dict(), "ewc": self.ewc.state_dict() if self.ewc else None,
-                 "eval_seconds": self.eval_seconds, "config": asdict(self.config)}
+        # Tensors and plain data only: the checkpoint is loaded with weights_only=True.
+        extra = {"stages_done": self.stages_done, "returns": torch.from_numpy(self.returns),
+                 "success": torch.from_numpy(self.success), "buffer": self.buffer.state_dict(),
+                 "ewc": self.ewc.state_dict() if self.ewc else None, "eval_seconds": self.eval_seconds,
+                 "config": json.dumps(asdict(self.config))}
         self.trainer.save_checkpoint(out / CHECKPOINT_NAME, extra=extra)
 
     def load(self, out: Path) -> None:
         extra = self.trainer.load_checkpoint(out / CHECKPOINT_NAME)
-        check_resumable(out, extra["config"], asdict(self.config), "lifelong run")
+        check_resumable(out, json.loads(extra["config"]), asdict(self.config), "lifelong run")
         self.stages_done = int(extra["stages_done"])
-        self.returns, self.success = extra["returns"], extra["success"]
+        self.returns, self.success = extra["returns"].numpy().copy(), extra["success"].numpy().copy()
         self.eval_seconds = float(extra.get("eval_seconds", 0.0))
         self.buffer.load_state_dict(extra["buffer"])
         if self.ewc and extra["ewc"]:
@@ -266,9 +278,15 @@ class LifelongRun:
         fig.savefig(out / "success_matrix.png", dpi=110)
         plt.close(fig)
         fig, ax = plt.subplots(figsize=(6, 4))
-        ax.plot(range(1, done + 1), j_lrl(self.success[:done]), marker="o", label="J_LRL (tasks seen)")
-        ax.plot(range(1, done + 1), self.success[:done].mean(1), marker="s", label="mean over all tasks")
-        ax.set(xlabel="tasks learned", ylabel="success rate", ylim=(-0.02, 1.02), title="lifelong learning")
+        stages = np.arange(1, done + 1)
+        # Two lines that often coincide (after the last task they are equal): solid with filled circles,
+        # and dashed with open squares drawn over it, so both stay visible.
+        ax.plot(stages, j_lrl(self.success[:done]), color="tab:blue", marker="o", markersize=8, linewidth=2.5,
+                label="J_LRL (tasks seen)")
+        ax.plot(stages, self.success[:done].mean(1), color="tab:orange", linestyle="--", marker="s",
+                markersize=6, markerfacecolor="none", markeredgewidth=1.5, label="mean over all tasks")
+        ax.set(xlabel="tasks learned", ylabel="success rate", ylim=(-0.02, 1.02), title="lifelong learning",
+               xticks=stages, xlim=(0.5, done + 0.5))
         ax.grid(alpha=0.3)
         ax.legend()
         fig.tight_layout()
@@ -277,17 +295,25 @@ class LifelongRun:
 
     # --- the loop ------------------------------------------------------------------------------------
     def run(self) -> dict:
+        with stop_on_signals():  # a signal between updates (evaluating, saving) also ends the run cleanly
+            return self._run()
+
+    def _run(self) -> dict:
         c, trainer = self.config, self.trainer
         out = c.run_dir()
         out.mkdir(parents=True, exist_ok=True)
         if (out / CHECKPOINT_NAME).exists():
             self.load(out)
-            print(f"resuming {out} after {self.stages_done} of {len(c.tasks)} tasks", file=sys.stderr)
+            print(f"resuming {out} after {self.stages_done} of {len(c.tasks)} tasks (update {trainer.state.step})",
+                  file=sys.stderr)
         for stage in range(self.stages_done, len(c.tasks)):
-            # The multitask ceiling is one joint run: one optimiser and warmup, whatever the stage.
-            if c.reset_optimizer and (c.strategy != "multitask" or stage == 0):
+            # A task starts with a fresh optimiser (the multitask ceiling is one joint run: one optimiser
+            # and warmup); a task resumed part-way keeps the checkpoint's.
+            if (c.reset_optimizer and (c.strategy != "multitask" or stage == 0)
+                    and trainer.state.step == stage * c.updates_per_task):
                 trainer.reset_optimizer(c.learning_rate, c.weight_decay, c.betas, c.warmup_steps)
             trainer.train((stage + 1) * c.updates_per_task, next_batch=lambda: self.next_batch(stage),
+                          on_checkpoint=lambda step: self.save(out),  # on a signal only (checkpoint_every=0)
                           progress=c.progress, description=f"task {stage + 1}/{len(c.tasks)} (T{c.tasks[stage]})")
             if c.strategy == "replay":
                 self.buffer.end_task(stage, self.samplers[stage].episode_lengths, trainer.rng)
@@ -303,13 +329,37 @@ class LifelongRun:
             if c.progress:
                 print(f"after T{c.tasks[stage]}: J_LRL {j_lrl(self.success[: stage + 1])[-1]:.2f}, "
                       f"success on all tasks {np.nanmean(self.success[stage]):.2f}", file=sys.stderr)
+            if (signum := pending()) is not None and stage + 1 < len(c.tasks):
+                raise Interrupted(signum, f"after task {stage + 1} of {len(c.tasks)}")
         return self.results()
+
+
+def finished_results(config: LifelongConfig) -> dict | None:
+    """The results of the finished run in ``config.run_dir()`` (every task learned), read without building
+    anything; ``None`` if there is none there yet. A run with other settings is refused."""
+    out = config.run_dir()
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is an existing file, not a run directory; choose another --out")
+    results_path = out / "results.json"
+    if not ((out / CHECKPOINT_NAME).exists() and results_path.exists()):
+        return None
+    results = json.loads(results_path.read_text())
+    check_resumable(out, results["config"], asdict(config), "lifelong run")
+    return results if results["stages_done"] == len(config.tasks) else None
 
 
 def main(argv: list[str] | None = None) -> int:
     try:
         config = config_from_args(argv, __doc__.split("\n\n")[0], LifelongConfig, PRESETS)
-        results = LifelongRun(config).run()
+        results = finished_results(config)
+        if results is not None:
+            print(f"{config.run_dir()} is a finished run of {len(config.tasks)} tasks; nothing to do",
+                  file=sys.stderr)
+        else:
+            results = LifelongRun(config).run()
+    except Interrupted as stop:
+        print(stop.report("drwkv.lifelong", argv), file=sys.stderr)
+        return stop.exit_code
     except (ValueError, FileNotFoundError) as error:
         print(f"drwkv.lifelong: error: {error}", file=sys.stderr)
         return 2

@@ -14,6 +14,7 @@ import json
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -21,6 +22,7 @@ from drwkv.datasets import TrajectoryDataset
 from drwkv.training.assembly import assemble_run
 from drwkv.training.config import CORL_TARGET_RETURNS, TrainConfig, config_from_args
 from drwkv.training.evaluation import EvalResult, eval_env_kwargs, evaluate, resolve_eval_mode
+from drwkv.training.interrupts import Interrupted
 from drwkv.training.run_dir import CsvLog, check_resumable, finite_or_none, plot_curves, write_json
 from drwkv.training.segments import StateNormalizer
 from drwkv.training.trainer import CHECKPOINT_NAME, Trainer
@@ -63,13 +65,40 @@ def _eval_row(step: int, result: EvalResult, dataset: TrajectoryDataset) -> dict
             "success_rate": result.success_rate, "episodes": len(result.returns)}
 
 
+def finished_summary(out: Path, config: TrainConfig) -> dict | None:
+    """The summary of the finished run in ``out`` if ``config`` asks for no more updates than it ran.
+
+    A finished run is left as it is; a larger ``--updates`` (and otherwise the same settings) continues
+    it from its checkpoint, which is how a run is extended.
+    """
+    saved_path, summary_path = out / "config.json", out / "summary.json"
+    if not ((out / CHECKPOINT_NAME).exists() and saved_path.exists()):
+        return None
+    saved = json.loads(saved_path.read_text())
+    check_resumable(out, {**saved, "updates": config.updates}, config.to_dict())
+    if not summary_path.exists():
+        return None  # started, not finished: resume it
+    summary = json.loads(summary_path.read_text())
+    done = int(summary["updates"])
+    if config.updates < done:
+        raise ValueError(f"run directory {out} holds a finished run of {done} updates; pass --updates {done} "
+                         "to see it, more to continue it, or choose another --out")
+    return summary if config.updates == done else None
+
+
 def run(config: TrainConfig) -> dict:
     """Trains (or resumes) the run described by ``config`` and returns its summary."""
     out = config.run_dir()
-    if (out / CHECKPOINT_NAME).exists() and (out / "config.json").exists():
-        check_resumable(out, json.loads((out / "config.json").read_text()), config.to_dict())
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is an existing file, not a run directory; choose another --out")
+    if (summary := finished_summary(out, config)) is not None:
+        print(f"{out} is a finished run of {summary['updates']} updates; nothing to do (pass a larger --updates "
+              "to continue it)", file=sys.stderr)
+        return summary
     run_ = prepare(config)
     trainer, dataset = run_.trainer, run_.dataset
+    print(f"{dataset.metadata.name}: {dataset.num_episodes} episodes; evaluated in "
+          f"{dataset.metadata.env_description()}", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / CHECKPOINT_NAME
     resume_step, earlier_wall_s = None, 0.0
@@ -103,7 +132,8 @@ def run(config: TrainConfig) -> dict:
         for target in run_.target_returns:
             result = evaluate(trainer.model, dataset.metadata.env_id, run_.normalizer, config.reward_scale,
                               target, config.eval_episodes, config.eval_seed,
-                              eval_env_kwargs(dataset.metadata.env_id, config.dclaw_eval_noise), config.eval_mode)
+                              eval_env_kwargs(dataset.metadata.env_id, config.dclaw_eval_noise,
+                                              dataset.metadata.env_make_kwargs()), config.eval_mode)
             row = _eval_row(step, result, dataset)
             policy_time[0] += result.policy_seconds
             policy_time[1] += result.policy_calls
@@ -125,13 +155,15 @@ def run(config: TrainConfig) -> dict:
         if config.evaluates_at(step):
             evaluate_all(step)
 
-    trainer.train(config.updates, log_every=config.log_every, on_log=log, every=1, on_every=maybe_evaluate,
-                  checkpoint_every=config.checkpoint_every, on_checkpoint=save, progress=config.progress,
-                  description=f"{config.kind} on {dataset.metadata.name}")
-    final = evaluate_all(trainer.state.step)
+    try:
+        trainer.train(config.updates, log_every=config.log_every, on_log=log, every=1, on_every=maybe_evaluate,
+                      checkpoint_every=config.checkpoint_every, on_checkpoint=save, progress=config.progress,
+                      description=f"{config.kind} on {dataset.metadata.name}")
+        final = evaluate_all(trainer.state.step)
+    finally:
+        if writer:
+            writer.close()  # flushed either way: an interrupted run keeps its curves
     trainer.model.save(out / "model.pt")
-    if writer:
-        writer.close()
     primary = final[0]
     summary = {
         "kind": config.kind,
@@ -162,6 +194,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = config_from_args(argv, description=__doc__.split("\n\n")[0])
         summary = run(config)
+    except Interrupted as stop:
+        print(stop.report("drwkv.train", argv), file=sys.stderr)
+        return stop.exit_code
     except (ValueError, FileNotFoundError) as error:
         print(f"drwkv.train: error: {error}", file=sys.stderr)
         return 2

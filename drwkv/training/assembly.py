@@ -46,6 +46,7 @@ class RunSettings(Protocol):
     loss_normalization: str
     weight_decay_scope: str
     state_carry: bool
+    progress: bool
 
 
 @dataclass
@@ -67,7 +68,7 @@ def check_env_matches(dataset: TrajectoryDataset) -> None:
         raise ValueError(
             f"dataset {dataset.metadata.name!r} names environment {env_id!r}, which is not registered"
         )
-    env = gym.make(gym.spec(env_id))
+    env = gym.make(env_id, **dataset.metadata.env_make_kwargs())  # as recorded: kwargs and time limit
     try:
         obs_shape, act_shape = env.observation_space.shape, env.action_space.shape
     finally:
@@ -75,7 +76,8 @@ def check_env_matches(dataset: TrajectoryDataset) -> None:
     if obs_shape != (dataset.obs_dim,) or act_shape != (dataset.act_dim,):
         raise ValueError(
             f"dataset {dataset.metadata.name!r} has observations of {dataset.obs_dim} and actions of "
-            f"{dataset.act_dim} numbers, but {env_id} has observation shape {obs_shape} and action shape "
+            f"{dataset.act_dim} numbers, but {dataset.metadata.env_description()} has observation shape "
+            f"{obs_shape} and action shape "
             f"{act_shape}: the dataset does not belong to this environment"
         )
 
@@ -99,8 +101,8 @@ def assemble_run(config: RunSettings, dataset_names: Sequence[str],
     """
     if config.num_threads:
         torch.set_num_threads(config.num_threads)
-    datasets = [open_dataset(name, config.cache_dir, config.dataset_episodes, steps=config.dataset_steps)
-                for name in dataset_names]
+    datasets = [open_dataset(name, config.cache_dir, config.dataset_episodes, getattr(config, "env_id", None),
+                             progress=config.progress, steps=config.dataset_steps) for name in dataset_names]
     for dataset in datasets:
         check_env_matches(dataset)
     dims = {(d.obs_dim, d.act_dim) for d in datasets}

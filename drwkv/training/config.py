@@ -119,6 +119,7 @@ class TrainConfig:
     dataset_episodes: int = 300  # episodes per built D'Claw dataset when it has to be built
     dataset_steps: int | None = None  # transitions per built locomotion dataset (None: D4RL's size)
     cache_dir: str | None = None  # default: $DRWKV_CACHE or ~/.cache/drwkv
+    env_id: str | None = None  # the environment of a dataset file/folder that names none (or another one)
     # --- model ---------------------------------------------------------------------------------------
     # The defaults are the embedded quick run (a small model that learns a valve in a minute or two on
     # 2 cores); the corl and paper presets restore the published sizes.

@@ -55,13 +55,16 @@ def _envs(env_id: str, count: int, env_kwargs: dict | None) -> list[gym.Env]:
     return pool[:count]
 
 
-def eval_env_kwargs(env_id: str, dclaw_reset_noise: float) -> dict:
-    """Keyword arguments for the evaluation environments. The D'Claw fixed task is deterministic, so a
-    deterministic policy would repeat one episode and its "success rate" would be 0 or 1; a little reset
-    noise on the fingers makes it a rate. Other environments keep their own reset noise."""
+def eval_env_kwargs(env_id: str, dclaw_reset_noise: float, recorded: dict | None = None) -> dict:
+    """Keyword arguments for the evaluation environments: ``recorded``, the settings the dataset was
+    recorded with (``DatasetMetadata.env_make_kwargs()``: constructor kwargs and time limit), then the
+    D'Claw reset noise. The D'Claw fixed task is deterministic, so a deterministic policy would repeat one
+    episode and its "success rate" would be 0 or 1; a little reset noise on the fingers makes it a rate.
+    Other environments keep their own reset noise."""
+    kwargs = dict(recorded or {})
     if env_id.startswith("drwkv/DClaw") and dclaw_reset_noise > 0:
-        return {"reset_noise_scale": float(dclaw_reset_noise)}
-    return {}
+        kwargs["reset_noise_scale"] = float(dclaw_reset_noise)
+    return kwargs
 
 
 # How a policy acts at evaluation. ``recurrent``: Decision-RWKV carries its fixed-size state through the

@@ -56,7 +56,10 @@ def plot_curves(train_log: CsvLog, eval_log: CsvLog, path: Path, title: str) -> 
     import matplotlib.pyplot as plt
 
     train_rows, eval_rows = train_log.rows(), eval_log.rows()
-    fig, (ax_loss, ax_eval) = plt.subplots(1, 2, figsize=(11, 4))
+    # A third panel for the success rate, where the environment reports one (D'Claw does, locomotion not).
+    has_success = any(r.get("success_rate") not in (None, "", "None") for r in eval_rows)
+    fig, axes = plt.subplots(1, 3 if has_success else 2, figsize=(16 if has_success else 11, 4))
+    ax_loss, ax_eval = axes[0], axes[1]
     if train_rows:
         ax_loss.plot([int(r["step"]) for r in train_rows], [float(r["loss"]) for r in train_rows])
     ax_loss.set(xlabel="update", ylabel="action MSE", title="training loss", yscale="log")
@@ -75,6 +78,16 @@ def plot_curves(train_log: CsvLog, eval_log: CsvLog, path: Path, title: str) -> 
     ax_eval.grid(alpha=0.3)
     if eval_rows:
         ax_eval.legend()
+    if has_success:
+        ax_success = axes[2]
+        for target in sorted({r["target_return"] for r in eval_rows}, key=float):
+            rows = [r for r in eval_rows if r["target_return"] == target and r["success_rate"] not in ("", "None")]
+            ax_success.plot([int(r["step"]) for r in rows], [float(r["success_rate"]) for r in rows], marker="o",
+                            label=f"target {float(target):g}")
+        ax_success.set(xlabel="update", ylabel="success rate", ylim=(-0.02, 1.02),
+                       title="success rate (fraction of episodes)")
+        ax_success.grid(alpha=0.3)
+        ax_success.legend()
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -12,6 +12,8 @@ so a run interrupted and resumed gives the same weights as one that was not. Wit
 """
 from __future__ import annotations
 
+import json
+import pickle
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +26,7 @@ from tqdm import tqdm
 from drwkv.mixed_precision import autocast_context, warn_if_bf16_slow
 from drwkv.models.decision import weight_decay_groups
 from drwkv.training.allocator import keep_freed_memory
+from drwkv.training.interrupts import Interrupted, pending, stop_on_signals
 from drwkv.training.segments import Batch, EpisodeLanes, SegmentSampler
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -132,7 +135,9 @@ class Trainer:
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
-            "numpy_rng": self.rng.bit_generator.state,
+            # Plain data only, so that loading needs no pickled Python objects (see load_checkpoint):
+            # numpy's generator state (a dict of 128-bit ints) as JSON text, torch's as its byte tensor.
+            "numpy_rng": json.dumps(self.rng.bit_generator.state),
             "torch_rng": torch.get_rng_state(),
             "step": self.state.step,
             "elapsed_s": self.state.elapsed_s,
@@ -145,11 +150,26 @@ class Trainer:
         tmp.replace(path)  # atomic: an interruption never leaves a half-written checkpoint
 
     def load_checkpoint(self, path: Path) -> dict:
+        """Restores a checkpoint written by ``save_checkpoint``; returns its ``extra``.
+
+        Loaded with ``weights_only=True``: tensors and plain data (dicts, lists, str, numbers) only. A run
+        directory from someone else cannot run code when it is resumed; a checkpoint holding any other
+        pickled object (a callable, a numpy array) is refused with a ``CheckpointError``.
+        """
         try:
-            payload = torch.load(path, map_location="cpu", weights_only=False)
+            payload = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as error:  # torch.load raises many types on a damaged file
-            raise CheckpointError(f"checkpoint {path} is corrupt or does not match this model "
-                                  f"({type(error).__name__}: {error}); delete it to start the run afresh") from error
+            if isinstance(error, pickle.UnpicklingError) and "Weights only load failed" in str(error):
+                # torch's message names the refused global on a line of its own ("... unsupported GLOBAL ...").
+                refused = next((line.strip().rstrip(".") for line in str(error).splitlines()
+                                if "unsupported" in line.lower()), "an object weights-only loading refuses")
+                raise CheckpointError(
+                    f"checkpoint {path} holds pickled Python objects, not only tensors and plain data ({refused}); "
+                    "it is not loaded, since unpickling them could run code. Delete it to start the run afresh"
+                ) from None
+            raise CheckpointError(
+                f"checkpoint {path} is corrupt ({type(error).__name__}: {error}); delete it to start the run afresh"
+            ) from error
         carried = payload.get("state_carry") if isinstance(payload, dict) else None
         if (carried is not None) != (self.lanes is not None):
             was, now = ("with", "without") if carried is not None else ("without", "with")
@@ -162,7 +182,8 @@ class Trainer:
             self.model.load_state_dict(payload["model"])
             self.optimizer.load_state_dict(payload["optimizer"])
             self.scheduler.load_state_dict(payload["scheduler"])
-            self.rng.bit_generator.state = payload["numpy_rng"]
+            rng_state = payload["numpy_rng"]
+            self.rng.bit_generator.state = json.loads(rng_state) if isinstance(rng_state, str) else rng_state
             torch.set_rng_state(payload["torch_rng"])
             self.state = TrainerState(step=int(payload["step"]), elapsed_s=float(payload["elapsed_s"]))
         except Exception as error:  # another model's, or not a trainer checkpoint at all
@@ -186,26 +207,34 @@ class Trainer:
         """Updates until ``self.state.step == until_step``, calling the hooks on their schedules.
 
         Batches come from ``next_batch`` when given (lifelong learning mixes replay in), else the sampler.
+        A SIGINT or SIGTERM ends the loop after the current update: ``on_checkpoint`` is called (if it was
+        not just called) and ``Interrupted`` is raised.
         """
         bar = tqdm(total=until_step, initial=self.state.step, desc=description, disable=not progress,
                    dynamic_ncols=True)
         losses: list[float] = []
         try:
-            while self.state.step < until_step:
-                start = time.perf_counter()
-                losses.append(self.update(next_batch() if next_batch else None))
-                self.state.elapsed_s += time.perf_counter() - start
-                step = self.state.step
-                bar.update(1)
-                if step % log_every == 0 or step == until_step:
-                    mean_loss = float(np.mean(losses))
-                    losses.clear()
-                    bar.set_postfix(loss=f"{mean_loss:.4f}")
-                    if on_log:
-                        on_log(step, mean_loss, self.scheduler.get_last_lr()[0])
-                if on_every and every and step % every == 0 and step != until_step:
-                    on_every(step)
-                if on_checkpoint and checkpoint_every and (step % checkpoint_every == 0 or step == until_step):
-                    on_checkpoint(step)
+            with stop_on_signals():
+                while self.state.step < until_step:
+                    start = time.perf_counter()
+                    losses.append(self.update(next_batch() if next_batch else None))
+                    self.state.elapsed_s += time.perf_counter() - start
+                    step = self.state.step
+                    bar.update(1)
+                    if step % log_every == 0 or step == until_step:
+                        mean_loss = float(np.mean(losses))
+                        losses.clear()
+                        bar.set_postfix(loss=f"{mean_loss:.4f}")
+                        if on_log:
+                            on_log(step, mean_loss, self.scheduler.get_last_lr()[0])
+                    if on_every and every and step % every == 0 and step != until_step:
+                        on_every(step)
+                    checkpointed = bool(checkpoint_every and (step % checkpoint_every == 0 or step == until_step))
+                    if on_checkpoint and checkpointed:
+                        on_checkpoint(step)
+                    if (signum := pending()) is not None:
+                        if on_checkpoint and not checkpointed:
+                            on_checkpoint(step)
+                        raise Interrupted(signum, f"at update {step} of {until_step}")
         finally:
             bar.close()
