@@ -181,3 +181,21 @@ def test_arrow_format_is_refused_clearly(minari_root, tmp_path):
     (path / "data" / "metadata.json").write_text(json.dumps({**meta, "data_format": "arrow"}))
     with pytest.raises(DatasetError, match="stored in Minari's 'arrow' format; only the 'hdf5' format"):
         read_minari(path)
+
+
+def test_training_evaluates_in_the_recorded_environment(minari_root, tmp_path, capsys):
+    from drwkv.train import main as train_main
+    from drwkv.training import evaluation
+
+    out = tmp_path / "run"
+    argv = ["--dataset", str(minari_root / "test/hopper/kwargs-v0"), "--out", str(out), "--kind", "dt",
+            "--embed-dim", "16", "--n-layers", "1", "--batch-size", "4", "--updates", "2", "--warmup-steps", "1",
+            "--eval-every", "0", "--eval-episodes", "2", "--checkpoint-every", "2", "--log-every", "1",
+            "--no-progress", "--no-tensorboard"]
+    # Hopper-v5's default observation has 11 numbers; the dataset's 12 used to be refused as another env's.
+    assert train_main(argv) == 0
+    assert ("evaluated in Hopper-v5(exclude_current_positions_from_observation=False, max_episode_steps=40)"
+            in capsys.readouterr().err)
+    used = [env for (env_id, kwargs), pool in evaluation._ENV_POOL.items() if env_id == "Hopper-v5"
+            and "exclude_current_positions_from_observation" in kwargs for env in pool]
+    assert used and all(env.spec.max_episode_steps == 40 and env.observation_space.shape == (12,) for env in used)

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import torch
 from datagen import synthetic_dataset
-from test_lifelong import TASKS, tiny
-from test_train import tiny_args
+from test_lifelong import TASKS, task_files, tiny  # noqa: F401 (task_files: a shared fixture)
+from test_train import dataset_file, tiny_args  # noqa: F401 (dataset_file: a shared fixture)
 
 from drwkv.datasets import write_d4rl
 from drwkv.lifelong import LifelongRun
@@ -22,24 +22,6 @@ from drwkv.train import main as train_main
 from drwkv.training.interrupts import Interrupted
 from drwkv.training.run_dir import CsvLog, plot_curves
 from drwkv.training.trainer import CheckpointError, Trainer
-
-
-@pytest.fixture(scope="module")
-def dataset_file(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("data") / "synthetic.hdf5"
-    write_d4rl(synthetic_dataset(), path)
-    return path
-
-
-@pytest.fixture(scope="module")
-def task_files(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("tasks")
-    paths = []
-    for t in TASKS:
-        path = folder / f"T{t}.hdf5"
-        write_d4rl(synthetic_dataset(episodes=4, seed=t, env_id=f"drwkv/DClawTurnFixed-T{t}-v1"), path)
-        paths.append(str(path))
-    return paths
 
 
 def signal_at_update(monkeypatch, step: int, signum=signal.SIGINT):
@@ -244,3 +226,18 @@ def test_j_lrl_plot_has_integer_stages_and_two_distinguishable_lines(task_files,
     j, mean = ax.lines
     assert (j.get_linestyle(), j.get_marker()) != (mean.get_linestyle(), mean.get_marker())
     assert j.get_color() != mean.get_color()
+
+
+def test_no_progress_silences_the_dataset_build_too(dataset_file, tmp_path, monkeypatch):
+    builds = []
+
+    def build(valve, **kwargs):  # stands in for the D'Claw build (minutes) and records how it was asked
+        builds.append(kwargs)
+        return synthetic_dataset()
+
+    monkeypatch.setattr("drwkv.training.datasets.dclaw_dataset", build)
+    for flag, expected in (("--no-progress", False), ("--progress", True)):
+        argv = [a for a in tiny_args("dclaw-T0-expert", tmp_path / flag, updates=2, checkpoint_every=2)
+                if a != "--no-progress"] + [flag]
+        assert train_main(argv) == 0
+        assert builds[-1]["progress"] is expected

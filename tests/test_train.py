@@ -151,7 +151,7 @@ def test_corrupt_checkpoint_gets_a_clear_error(dataset_file, tmp_path, capsys):
     out = tmp_path / "run"
     train_main(tiny_args(dataset_file, out, updates=4))
     (out / "checkpoint.pt").write_bytes(b"not a checkpoint")
-    assert train_main(tiny_args(dataset_file, out, updates=4)) == 2
+    assert train_main(tiny_args(dataset_file, out, updates=8)) == 2  # continuing the finished run loads it
     err = capsys.readouterr().err
     assert "checkpoint" in err and "corrupt" in err
 

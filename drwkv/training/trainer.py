@@ -159,10 +159,10 @@ class Trainer:
         try:
             payload = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as error:  # torch.load raises many types on a damaged file
-            if isinstance(error, pickle.UnpicklingError) and "Weights only load failed" in str(error):
-                # torch's message names the refused global on a line of its own ("... unsupported GLOBAL ...").
-                refused = next((line.strip().rstrip(".") for line in str(error).splitlines()
-                                if "unsupported" in line.lower()), "an object weights-only loading refuses")
+            # A refused global (a class or callable to import) means pickled objects; any other unpickling
+            # error (torch words both "Weights only load failed") is a damaged file.
+            if isinstance(error, pickle.UnpicklingError) and "GLOBAL" in str(error):
+                refused = next(line.strip().rstrip(".") for line in str(error).splitlines() if "GLOBAL" in line)
                 raise CheckpointError(
                     f"checkpoint {path} holds pickled Python objects, not only tensors and plain data ({refused}); "
                     "it is not loaded, since unpickling them could run code. Delete it to start the run afresh"
