@@ -144,8 +144,8 @@ def test_resume_between_tasks_gives_the_same_result(task_files, tmp_path):
         run.run()
     resumed = LifelongRun(partial).run()
     assert resumed["score_matrix"] == straight["score_matrix"]
-    a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)["model"]
-    b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)["model"]
+    a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 

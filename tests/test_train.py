@@ -113,7 +113,7 @@ def test_run_writes_its_outputs(dataset_file, tmp_path):
 
 
 def _final_weights(out: Path) -> dict:
-    return torch.load(out / "checkpoint.pt", weights_only=False)["model"]
+    return torch.load(out / "checkpoint.pt", weights_only=True)["model"]
 
 
 def test_interrupted_run_resumes_to_the_same_result(dataset_file, tmp_path):
