@@ -22,7 +22,11 @@ def test_every_boolean_field_has_a_yes_and_a_no_flag(config_cls, capsys):
     for name in names:
         flag = name.replace("_", "-")
         assert getattr(config_from_args([f"--no-{flag}"], config_cls=config_cls, presets={"p": {}}), name) is False
-        assert getattr(config_from_args([f"--{flag}"], config_cls=config_cls, presets={"p": {}}), name) is True
+        if (config_cls, name) == (LifelongConfig, "state_carry"):  # parsed, then refused: single-task only
+            with pytest.raises(ValueError, match="state_carry is for single-task training"):
+                config_from_args([f"--{flag}"], config_cls=config_cls, presets={"p": {}})
+        else:
+            assert getattr(config_from_args([f"--{flag}"], config_cls=config_cls, presets={"p": {}}), name) is True
         with pytest.raises(SystemExit):  # a value is not taken (it used to be, and any text was accepted)
             config_from_args([f"--{flag}", "false"], config_cls=config_cls, presets={"p": {}})
     assert "unrecognized arguments: false" in capsys.readouterr().err
