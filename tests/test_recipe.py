@@ -194,18 +194,10 @@ def dataset_file(tmp_path_factory):
 
 
 def carry_args(dataset, out, **extra):
-    settings = dict(dataset=dataset, out=out, kind="drwkv6", embed_dim=16, n_layers=1, head_size=8, batch_size=4,
-                    context_len=8, updates=12, warmup_steps=3, eval_every=0, eval_episodes=2, checkpoint_every=4,
-                    log_every=2, progress=False, tensorboard=False, state_carry=True)
-    settings.update(extra)
-    argv = []
-    for key, value in settings.items():
-        flag = key.replace("_", "-")
-        if isinstance(value, bool):
-            argv.append(f"--{flag}" if value else f"--no-{flag}")
-        else:
-            argv += [f"--{flag}", str(value)]
-    return argv
+    from tests.test_train import tiny_args
+
+    settings = dict(kind="drwkv6", batch_size=4, context_len=8, updates=12, state_carry=True)
+    return tiny_args(dataset, out, **{**settings, **extra})
 
 
 def test_state_carry_run_resumes_bit_exactly_and_refuses_another_setting(dataset_file, tmp_path):
