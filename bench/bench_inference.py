@@ -26,7 +26,7 @@ with few repetitions (``repeats`` in the CSV), never extrapolated.
 The interleaved A/B part (one process, contenders taking turns) also reports each Decision-RWKV step
 against its FLOP floor - 2 x the multiply-adds of the matmuls one action needs (a_{t-1}, R_t, s_t through
 every layer; the last channel mix only at s_t, whose output is read), at the fp32 rate of torch.mm
-(512 x 512, one thread) timed in the same turns - and actions per second at batch 1 and batch 64.
+(512 x 512, one thread; the fastest of the run) timed in the same turns - and actions per second at batch 1 and batch 64.
 """
 from __future__ import annotations
 
@@ -223,12 +223,14 @@ def run_interleaved(short: int, long: int, window_history: int, timed_actions: i
         recompute()
         times[f"dt-full@{h}"].append(time.perf_counter() - start)
     medians = {name: 1e3 * _median(ts) for name, ts in times.items()}
-    return {"medians": medians, "flops": flops}
+    # The floor's rate is the machine's: the fastest torch.mm of the run. A busy machine preempts a
+    # 2-6 ms matmul far more often than a 0.2 ms action, so its median would flatter every ratio.
+    return {"medians": medians, "flops": flops, "matmul_ms": 1e3 * min(times[f"torch.mm {MATMUL_SIZE}"])}
 
 
 def interleaved_targets(result: dict, short: int, long: int, window_history: int) -> list[tuple[str, bool, str]]:
     medians, flops = result["medians"], result["flops"]
-    rate = 2 * MATMUL_SIZE**3 / (medians[f"torch.mm {MATMUL_SIZE}"] / 1e3)  # FLOP/s
+    rate = 2 * MATMUL_SIZE**3 / (result["matmul_ms"] / 1e3)  # FLOP/s
     out = []
     for kind in RWKV_KINDS:
         floor_ms = 1e3 * flops[kind] / rate
@@ -252,9 +254,9 @@ def interleaved_targets(result: dict, short: int, long: int, window_history: int
 def interleaved_tables(result: dict, short: int, long: int) -> str:
     """The fused step against its floor and the Python path; actions per second at batch 1 and 64."""
     medians, flops = result["medians"], result["flops"]
-    rate = 2 * MATMUL_SIZE**3 / (medians[f"torch.mm {MATMUL_SIZE}"] / 1e3)
+    rate = 2 * MATMUL_SIZE**3 / (result["matmul_ms"] / 1e3)
     big = THROUGHPUT_BATCHES[-1]
-    lines = [f"torch.mm {MATMUL_SIZE}x{MATMUL_SIZE} float32, one thread: {rate / 1e9:.1f} GFLOP/s (the floor's rate)", "",
+    lines = [f"torch.mm {MATMUL_SIZE}x{MATMUL_SIZE} float32, one thread, fastest of the run: {rate / 1e9:.1f} GFLOP/s (the floor's rate)", "",
              "| kind | FLOPs/action | floor (us) | fused step (us) | x floor | Python step (us) | speed-up "
              f"| actions/s, batch 1 | actions/s, batch {big} |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
