@@ -136,11 +136,18 @@ def test_wkv6_bad_input(case):
 def test_several_corruptions_at_once(op_name, data):
     """Stacked corruptions still end in ValueError/TypeError naming the op."""
     fn, names, _ = OPS[op_name]
-    _, _, args, _, _ = data.draw(bad_calls(op_name))
+    _, _, args, first, _ = data.draw(bad_calls(op_name))
     for _ in range(data.draw(st.integers(1, 3))):
         _, _, more, target, _ = data.draw(bad_calls(op_name))
-        if target in more:
-            args[target] = more[target]
+        # Stack onto the other arguments only, and never a bare change of dtype: two dtype changes can
+        # cancel out (an fp16 `u` stacked onto fp16 inputs is a valid call), so the first corruption stays.
+        if target == first or target not in more:
+            continue
+        new, old = more[target], args.get(target)
+        if (isinstance(new, torch.Tensor) and isinstance(old, torch.Tensor) and new.shape == old.shape
+                and new.layout == old.layout and new.device == old.device):
+            continue
+        args[target] = new
     with pytest.raises((ValueError, TypeError)) as info:
         call(fn, names, args)
     assert str(info.value).startswith(f"{op_name}: ")
