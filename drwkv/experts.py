@@ -291,12 +291,7 @@ def train(args) -> dict:
     committed = committed_run_dir(args.name, args.seed, Path(args.out_dir))
     if not (workdir / "model.zip").is_file() and (committed / "model.zip").is_file():
         # A fresh machine: continue from the committed weights-only checkpoint, with a fresh buffer.
-        for item in committed.iterdir():
-            target = workdir / item.name
-            if item.is_dir():
-                shutil.copytree(item, target, dirs_exist_ok=True)
-            else:
-                shutil.copy2(item, target)
+        shutil.copytree(committed, workdir, dirs_exist_ok=True)
         print(f"{args.name}: no local checkpoint; starting from the committed one in {committed}", flush=True)
     if (workdir / "model.zip").is_file():
         progress = json.loads(progress_path.read_text())
@@ -512,10 +507,11 @@ def select_levels(args) -> dict:
         actor.save(policy_path(name, out_dir))
         reports[role] = _snapshot_report(args, progress, snap, name, role, actor, evaluations[snap["file"]],
                                          out_dir, command)
-    reports["expert"]["candidates"] = [{"steps": s["steps"], "quick_sampled_return": s[key],
-                                        "sampled_return": full(s)} for s in candidates]
-    reports["medium"]["candidates"] = [{"steps": s["steps"], "quick_sampled_return": s[key],
-                                        "sampled_return": full(s)} for s in earlier if s["file"] in evaluations]
+    def candidate_rows(chosen: list[dict]) -> list[dict]:
+        return [{"steps": s["steps"], "quick_sampled_return": s[key], "sampled_return": full(s)} for s in chosen]
+
+    reports["expert"]["candidates"] = candidate_rows(candidates)
+    reports["medium"]["candidates"] = candidate_rows([s for s in earlier if s["file"] in evaluations])
     reports["medium"]["snapshots"] = []
     for snap in snaps:
         if snap["steps"] <= medium["steps"]:
