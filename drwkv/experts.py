@@ -127,10 +127,12 @@ def _callbacks(args, workdir: Path, progress: dict):
                 if self.successes:
                     postfix["succ20"] = f"{np.mean(self.successes):.2f}"
                 self.bar.set_postfix(postfix)
-            if steps % args.checkpoint_every == 0:
-                self.checkpoint()
+            # Snapshot before checkpoint: the checkpoint's progress.json then records the snapshot taken at
+            # the same step, so a resume from it loses no snapshot record.
             if args.snapshot_every and steps % args.snapshot_every == 0:
                 self.snapshot()
+            if steps % args.checkpoint_every == 0:
+                self.checkpoint()
             if args.eval_every and steps % args.eval_every == 0 and steps >= args.min_steps:
                 if self.check_stop():
                     self.checkpoint()
@@ -182,8 +184,10 @@ def _callbacks(args, workdir: Path, progress: dict):
                        + ("" if success is None else f", success {success:.2f}"))
             if args.stop_success is not None and success is not None and success >= args.stop_success:
                 self.stop_reason = f"success {success:.2f} >= {args.stop_success}"
-            if args.stop_return is not None and det["return_mean"] >= args.stop_return:
-                self.stop_reason = f"return {det['return_mean']:.1f} >= {args.stop_return}"
+            # Sampled actions, as the experts' targets are stated (D4RL's data is sampled from its policies).
+            sampled = quick["sampled"]["return_mean"]
+            if args.stop_return is not None and sampled >= args.stop_return:
+                self.stop_reason = f"sampled return {sampled:.1f} >= {args.stop_return}"
             if self.stop_reason:
                 progress["stopped"] = {"steps": int(self.model.num_timesteps), "reason": self.stop_reason}
                 tqdm.write(f"stopping: {self.stop_reason}")
@@ -253,6 +257,24 @@ def export_weights_only(workdir: Path, target: Path, progress: dict) -> None:
     (target / "progress.json").write_text(json.dumps(progress, indent=1))
 
 
+def _record_orphan_snapshots(args, workdir: Path, progress: dict) -> None:
+    """Snapshot files with no record in progress.json (a run stopped between the snapshot and the next
+    checkpoint) are evaluated again and recorded, so that `levels` sees every snapshot on disk."""
+    recorded = {s["file"] for s in progress.get("snapshots", [])}
+    orphans = sorted(p for p in (workdir / "snapshots").glob("step*.npz") if p.name not in recorded)
+    for path in orphans:
+        steps = int(path.stem.removeprefix("step"))
+        if steps > progress["steps"]:
+            continue  # taken after the checkpoint this run resumes from: training makes it again
+        quick = evaluate(args.env, SquashedGaussianActor.load(path), episodes=args.quick_eval_episodes, quick=True)
+        progress.setdefault("snapshots", []).append(
+            {"steps": steps, "file": path.name, "return_mean": quick["deterministic"]["return_mean"],
+             "sampled_return_mean": quick["sampled"]["return_mean"]})
+        print(f"{args.name}: recorded snapshot {path.name} found without a record "
+              f"(return {quick['deterministic']['return_mean']:.1f})", flush=True)
+    progress.get("snapshots", []).sort(key=lambda s: s["steps"])
+
+
 def _load_checkpoint(cls, path: Path, env, algo: str, **kwargs):
     """Loads an SB3 checkpoint, refusing one that is corrupt or from another algorithm (files untouched)."""
     import zipfile
@@ -303,14 +325,16 @@ def train(args) -> dict:
         if (workdir / "replay_buffer.pkl").is_file():
             model.load_replay_buffer(workdir / "replay_buffer.pkl")
         else:
-            # Weights and optimiser only: refill the buffer with the current policy before updating again.
+            # Weights and optimiser only: refill the buffer before updating again. SB3 takes uniformly random
+            # actions until learning_starts, so these collection steps are random ones.
             model.learning_starts = model.num_timesteps + args.learning_starts
             progress.setdefault("buffer_resets", []).append(
                 {"steps": int(model.num_timesteps), "time": time.strftime("%Y-%m-%d %H:%M:%S"),
                  "reason": "no replay buffer (weights-only checkpoint): fresh buffer, "
-                           f"{args.learning_starts} collection steps before updates resume"})
+                           f"{args.learning_starts} random-action collection steps before updates resume"})
             print(f"{args.name}: no replay buffer in {workdir}; continuing with a fresh one", flush=True)
         print(f"resuming {args.name} from {workdir} at step {model.num_timesteps}", flush=True)
+        _record_orphan_snapshots(args, workdir, progress)
         progress.setdefault("commands", []).append(command)
         progress["target_steps"] = args.steps
     elif args.init_from:
@@ -617,7 +641,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--quick-eval-episodes", type=int, default=10)
     t.add_argument("--min-steps", type=int, default=0, help="no early stop before this many steps")
     t.add_argument("--stop-success", type=float, help="stop when quick-eval success reaches this")
-    t.add_argument("--stop-return", type=float, help="stop when quick-eval mean return reaches this")
+    t.add_argument("--stop-return", type=float,
+                   help="stop when the quick evaluation's mean return with sampled actions reaches this")
     t.add_argument("--target-success", type=float,
                    help="with --stop-success: the final evaluation must reach this, else training goes on "
                         "(default 0.9)")

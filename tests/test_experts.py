@@ -174,3 +174,18 @@ def test_corrupt_or_other_algorithm_checkpoints_are_refused_and_left_alone(tmp_p
     with pytest.raises(SystemExit, match=r"model.zip is corrupt or not an SB3 model"):
         experts.main(["train", "Pendulum-v1", "--steps", "200", "--algo", "tqc", *common])
     assert (work / "model.zip").read_bytes() == b"not a zip"
+
+
+def test_checkpoints_record_their_own_snapshot_and_resume_records_orphans(tmp_path):
+    out, work = tmp_path / "out", tmp_path / "work"
+    _pendulum_run(out, work, "--steps", "200")
+    progress = json.loads((work / "progress.json").read_text())
+    # The snapshot taken at the checkpoint's step is in that checkpoint's record.
+    assert [s["steps"] for s in progress["snapshots"]] == [100, 200]
+    # A run stopped between a snapshot and the next checkpoint leaves a snapshot file with no record.
+    del progress["snapshots"][1]
+    (work / "progress.json").write_text(json.dumps(progress))
+    _pendulum_run(out, work, "--steps", "300")
+    progress = json.loads((work / "progress.json").read_text())
+    assert [s["steps"] for s in progress["snapshots"]] == [100, 200, 300]
+    assert all("sampled_return_mean" in s for s in progress["snapshots"])
