@@ -603,6 +603,46 @@ def status(cache: str | None = None) -> list[dict]:
             for name, path in sorted(found.items())]
 
 
+def plot_curves(rows: list[dict], path: Path) -> Path:
+    """The runs' learning curves: quick-evaluation return with sampled actions against steps, D4RL-normalised
+    where the env has references, with the 90 target and the fresh-buffer resumes marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from drwkv.datasets.reference_scores import reference_scores
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    any_normalised = False
+    for row in rows:
+        progress = json.loads((Path(row["folder"]) / "progress.json").read_text())
+        evaluated = sorted(progress.get("snapshots", []) + progress.get("evaluations", []), key=lambda e: e["steps"])
+        if not evaluated:
+            continue
+        low, high = reference_scores(row["run"].rsplit("-seed", 1)[0].split("-")[0])
+        scale = (lambda v: v) if low is None else (lambda v, lo=low, hi=high: 100 * (v - lo) / (hi - lo))
+        any_normalised |= low is not None
+        steps = [e["steps"] for e in evaluated]
+        values = [scale(e.get("sampled_return_mean", e["return_mean"])) for e in evaluated]
+        (line,) = ax.plot(steps, values, marker=".", label=f"{row['run']} ({row['algo']})")
+        for reset in progress.get("buffer_resets", []):
+            ax.axvline(reset["steps"], color=line.get_color(), linestyle=":", linewidth=1)
+    if any_normalised:
+        ax.axhline(90, color="grey", linestyle="--", linewidth=1, label="target (90)")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("D4RL-normalised return (sampled actions)" if any_normalised else "return (sampled actions)")
+    ax.set_title("behaviour-policy runs: quick evaluations (dotted: fresh-buffer resumes)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def _print_status(rows: list[dict]) -> None:
     if not rows:
         print("no behaviour-policy runs (start one with `python -m drwkv.experts train ENV ...`)")
@@ -680,6 +720,7 @@ def _parser() -> argparse.ArgumentParser:
     st = sub.add_parser("status", help="every run's steps, latest evaluated return and ETA")
     st.add_argument("--cache-dir", help="cache root (default $DRWKV_CACHE or ~/.cache/drwkv)")
     st.add_argument("--json", action="store_true", help="print the rows as JSON")
+    st.add_argument("--plot", metavar="PNG", help="also draw the runs' learning curves into this file")
 
     e = sub.add_parser("evaluate", help="evaluate a committed actor over seeded episodes")
     e.add_argument("env")
@@ -712,6 +753,8 @@ def main(argv: list[str] | None = None) -> int:
     elif args.command == "status":
         rows = status(args.cache_dir)
         print(json.dumps(rows, indent=1)) if args.json else _print_status(rows)
+        if args.plot:
+            print(f"learning curves: {plot_curves(rows, Path(args.plot))}", file=sys.stderr)
     elif args.command == "evaluate":
         name = args.name or args.env
         actor = SquashedGaussianActor.load(policy_path(name, Path(args.policy_dir)))

@@ -154,8 +154,9 @@ def test_tqc_run_resumes_from_a_weights_only_checkpoint_and_shows_in_status(tmp_
     rows = {row["run"]: row for row in experts.status()}
     assert rows["loco-seed0"]["steps"] == 300 and rows["loco-seed0"]["target_steps"] == 300
     assert rows["loco-seed0"]["latest_eval_steps"] == 300 and rows["loco-seed0"]["eta_hours"] == 0
-    experts.main(["status"])
+    experts.main(["status", "--plot", str(tmp_path / "curves.png")])
     assert "| loco-seed0 | tqc | 300 | 300 |" in capsys.readouterr().out
+    assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_corrupt_or_other_algorithm_checkpoints_are_refused_and_left_alone(tmp_path):
