@@ -1,14 +1,17 @@
 """How the committed D'Claw SAC experts hold up under evaluation reset noise on the fingers.
 
     python bench/expert_noise.py                     # valves 0 3 7, noise 0.05 0.1 0.2 rad, 20 episodes
-    python bench/expert_noise.py --valves 0 1 2 --noise 0.1 --episodes 50
+    python bench/expert_noise.py --valves 0 1 2 3 4 5 6 7 8 9 --noise 0.1 --episodes 50
 
-The experts' mode (deterministic) actions, seeded episodes; prints success rate and mean return per
-valve and noise level. Behind the README's note on ``--dclaw-eval-noise``.
+The experts' mode (deterministic) actions, seeded episodes (seeds from ``--seed``) on the fixed task's
+ids with ``reset_noise_scale`` set; prints success rate and mean return per valve and noise level.
+Behind docs/datasets.md#evaluation-noise and the default ``--dclaw-eval-noise 0.1``. Each expert's
+JSON must name the id it is evaluated on (an expert trained on another env version is refused).
 """
 from __future__ import annotations
 
 import argparse
+import json
 
 import gymnasium as gym
 
@@ -28,7 +31,11 @@ def main() -> None:
     args = parser.parse_args()
     print("| valve | reset noise (rad) | success | mean return |\n|---|---|---|---|")
     for valve in args.valves:
-        actor = SquashedGaussianActor.load(policy_path(f"dclaw-T{valve}", POLICY_DIR))
+        path = policy_path(f"dclaw-T{valve}", POLICY_DIR)
+        trained_on = json.loads(path.with_suffix(".json").read_text()).get("env_id")
+        if trained_on != env_id(valve):
+            raise SystemExit(f"dclaw-T{valve} was trained on {trained_on}, not {env_id(valve)}: retrain it first")
+        actor = SquashedGaussianActor.load(path)
         for noise in args.noise:
             result = rollout(lambda: gym.make(env_id(valve), reset_noise_scale=noise), actor, seed=args.seed,
                              episodes=args.episodes, sample=False, batch=10)

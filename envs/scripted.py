@@ -49,9 +49,10 @@ class ScriptedTurner:
 
     Call ``reset()`` at the start of each episode, then ``policy(obs)`` for each step's action.
     ``gain`` scales a cycle's sweep (rad of abduction per rad of error), clipped to
-    [``min_sweep``, ``MAX_SWEEP``]. A simple baseline, not an expert: it ends about half of the
-    random-task episodes within 0.1 rad (52 of 100, seeds 1000..1009 per valve: T0 10/10, T3 and T6 0/10,
-    whose prongs or corners it tends to land on top of, where friction 0.2 gives little grip).
+    [``min_sweep``, ``MAX_SWEEP``]. A simple baseline, not an expert: on v1 it ends about a third of the
+    random-task episodes within 0.1 rad (36 of 100, seeds 1000..1009 per valve: T7 9/10, T0 and T1 8/10,
+    T5, T6 and T8 0/10; ``bench/scripted_turner.py``). From the fixed start the open-loop gait barely
+    moves T5 and T8, as in the ten-valve benchmark (docs/environments.md).
     """
 
     def __init__(self, gain: float = 0.3, min_sweep: float = 0.1, tolerance: float = 0.08):

@@ -543,6 +543,21 @@ def test_scripted_turner_reduces_the_error():
     assert abs(info["angle_error"]) < 1.0
 
 
+def test_scripted_turner_bench_counts_the_env_success():
+    """bench/scripted_turner.py (the figure in docs/environments.md) runs and scores with the env's success."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "scripted_turner.py"
+    spec = importlib.util.spec_from_file_location("scripted_turner_bench", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    registration.register_envs()
+    for seed in (1000, 1001):
+        successes, median_error, _ = bench.run_valve(7, [seed])
+        assert successes == int(median_error < task.SUCCESS_THRESHOLD)
+
+
 # --------------------------------------------------------------------------------------------------
 # actions
 # --------------------------------------------------------------------------------------------------
