@@ -158,7 +158,8 @@ def _callbacks(args, workdir: Path, progress: dict):
             os.replace(workdir / "replay_buffer.tmp.pkl", workdir / "replay_buffer.pkl")
             (workdir / "progress.json").write_text(json.dumps(progress, indent=1))
             if args.commit_checkpoints:
-                export_weights_only(workdir, committed_run_dir(args.name, args.seed, Path(args.out_dir)), progress)
+                export_weights_only(workdir, committed_run_dir(args.name, args.seed, Path(args.out_dir)), progress,
+                                    args.env)
 
         def snapshot(self) -> None:
             """Actors along the run, for medium-replay style datasets."""
@@ -230,23 +231,31 @@ def committed_run_dir(name: str, seed: int, out_dir: Path | None = None) -> Path
     return (out_dir or POLICY_DIR) / "runs" / f"{name}-seed{seed}"
 
 
-# Snapshots kept with a committed checkpoint: those at most this fraction of the best return so far, the
-# candidates for medium and medium-replay (the later, better ones are re-made by training on).
+# Snapshots kept with a committed checkpoint: those at most this fraction of the best return so far, or of
+# the env's D4RL expert return where it has one (the level an expert must reach), whichever is higher: the
+# candidates for medium and medium-replay. A fraction of the best alone would drop, early in a run,
+# snapshots that the final expert's medium needs; the later, better ones are re-made by training on.
 COMMITTED_SNAPSHOT_FRACTION = 0.6
 
 
-def export_weights_only(workdir: Path, target: Path, progress: dict) -> None:
+def export_weights_only(workdir: Path, target: Path, progress: dict, env: str | None = None) -> None:
     """Copies a run's model + optimiser (no replay buffer), progress and early snapshots to ``target``,
     small enough to commit, so that a fresh machine can resume the run with a fresh buffer."""
     import shutil
+
+    from drwkv.datasets.reference_scores import reference_scores
 
     target.mkdir(parents=True, exist_ok=True)
     shutil.copy2(workdir / "model.zip", target / "model.tmp.zip")
     os.replace(target / "model.tmp.zip", target / "model.zip")
     snaps = progress.get("snapshots", [])
-    best = max((s.get("sampled_return_mean", s["return_mean"]) for s in snaps), default=0.0)
+    expert_reference = (reference_scores(env)[1] if env else None) or 0.0
+    best = max([s.get("sampled_return_mean", s["return_mean"]) for s in snaps] + [expert_reference])
+    # A run resumed from a committed copy has only the snapshots that copy kept: one that an older copy
+    # dropped, and that a better best return now qualifies, is gone for good, so it is skipped.
     keep = {s["file"] for s in snaps if s.get("sampled_return_mean", s["return_mean"])
-            <= COMMITTED_SNAPSHOT_FRACTION * best}
+            <= COMMITTED_SNAPSHOT_FRACTION * best
+            and ((workdir / "snapshots" / s["file"]).is_file() or (target / "snapshots" / s["file"]).is_file())}
     (target / "snapshots").mkdir(exist_ok=True)
     for old in (target / "snapshots").glob("*.npz"):
         if old.name not in keep:

@@ -190,3 +190,27 @@ def test_checkpoints_record_their_own_snapshot_and_resume_records_orphans(tmp_pa
     progress = json.loads((work / "progress.json").read_text())
     assert [s["steps"] for s in progress["snapshots"]] == [100, 200, 300]
     assert all("sampled_return_mean" in s for s in progress["snapshots"])
+
+
+def test_weights_only_export_keeps_medium_candidates_and_skips_lost_snapshots(tmp_path):
+    work, target = tmp_path / "work", tmp_path / "committed"
+    (work / "snapshots").mkdir(parents=True)
+    (work / "model.zip").write_bytes(b"model")
+    returns = {10_000: 300.0, 20_000: 900.0, 30_000: 1_500.0, 40_000: 2_500.0, 50_000: 1_000.0}
+    for steps in returns:
+        if steps != 50_000:  # the 50k file was dropped by an older copy on another machine
+            (work / "snapshots" / f"step{steps:08d}.npz").write_bytes(b"actor")
+    progress = {"snapshots": [{"steps": k, "file": f"step{k:08d}.npz", "return_mean": v, "sampled_return_mean": v}
+                              for k, v in returns.items()]}
+    experts.export_weights_only(work, target, progress, "hopper")
+    # Ceiling: 0.6 x max(best 2,500, D4RL hopper expert 3,234.3) = 1,940.6; the lost 50k file is skipped.
+    assert sorted(p.name for p in (target / "snapshots").iterdir()) == [
+        "step00010000.npz", "step00020000.npz", "step00030000.npz"]
+    # Without a reference (not a D4RL env) the ceiling is 0.6 x the best alone.
+    experts.export_weights_only(work, tmp_path / "other", progress)
+    assert sorted(p.name for p in (tmp_path / "other" / "snapshots").iterdir()) == [
+        "step00010000.npz", "step00020000.npz", "step00030000.npz"]
+    progress["snapshots"][3]["sampled_return_mean"] = 1_400.0
+    experts.export_weights_only(work, tmp_path / "third", progress)
+    assert sorted(p.name for p in (tmp_path / "third" / "snapshots").iterdir()) == [
+        "step00010000.npz", "step00020000.npz"]
