@@ -10,6 +10,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from drwkv.models.dropout import Dropout
+
 
 class TrajectoryEmbedding(nn.Module):
     def __init__(self, state_dim: int, act_dim: int, embed_dim: int, max_ep_len: int, dropout: float):
@@ -20,7 +22,7 @@ class TrajectoryEmbedding(nn.Module):
         self.action_proj = nn.Linear(act_dim, embed_dim)
         self.timestep = nn.Embedding(max_ep_len, embed_dim)
         self.norm = nn.LayerNorm(embed_dim)
-        self.drop = nn.Dropout(dropout)
+        self.drop = Dropout(dropout)
 
     def time(self, timesteps: torch.Tensor) -> torch.Tensor:
         # Episodes may outlast the table (a robot runs as long as it runs): later steps share the last
@@ -31,10 +33,11 @@ class TrajectoryEmbedding(nn.Module):
         """(B,K,S), (B,K,A), (B,K,1), (B,K) -> interleaved tokens (B, 3K, C)."""
         B, K = timesteps.shape
         t = self.time(timesteps)
+        # One broadcast add of the timestep embedding to the three stacked projections: the same sums as
+        # adding it to each, in one pass.
         tokens = torch.stack(
-            [self.return_proj(returns_to_go) + t, self.state_proj(states) + t, self.action_proj(actions) + t],
-            dim=2,
-        )
+            [self.return_proj(returns_to_go), self.state_proj(states), self.action_proj(actions)], dim=2
+        ) + t.unsqueeze(2)
         return self.drop(self.norm(tokens.reshape(B, 3 * K, -1)))
 
     def return_and_state(self, returns_to_go, states, timesteps) -> torch.Tensor:

@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from drwkv.models.dropout import Dropout
 from drwkv.models.window import TokenWindow, window_step
 
 
@@ -55,6 +56,7 @@ class CausalSelfAttention(nn.Module):
         self.qkv = nn.Linear(embed_dim, 3 * embed_dim)
         self.proj = nn.Linear(embed_dim, embed_dim)
         self.dropout = dropout
+        self.attn_drop = Dropout(dropout)  # on the attention weights, in training
 
     def _heads(self, x):
         """(B,T,C) -> q, k, v each (B, nh, T, hd)."""
@@ -66,10 +68,40 @@ class CausalSelfAttention(nn.Module):
         B, nh, T, hd = y.shape
         return self.proj(y.transpose(1, 2).reshape(B, T, nh * hd))
 
-    def forward(self, x):
-        q, k, v = self._heads(x)
-        p = self.dropout if self.training else 0.0
-        return self._merge(F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=p))
+    def forward(self, x, queries: slice | None = None):
+        """Causal self-attention of x (B,T,C); with ``queries``, only the outputs at those positions (their
+        keys and values still come from every token before them): (B, len(queries), C)."""
+        if queries is None:
+            q, k, v = self._heads(x)
+            return self._merge(self._attend(q, k, v, None))
+        B, T, C = x.shape
+        nh = self.n_heads
+        w_q, w_kv = self.qkv.weight.split([C, 2 * C])
+        b_q, b_kv = self.qkv.bias.split([C, 2 * C])
+        xq = x[:, queries]
+        q = F.linear(xq, w_q, b_q).view(B, xq.shape[1], nh, C // nh).transpose(1, 2)
+        k, v = F.linear(x, w_kv, b_kv).view(B, T, 2, nh, C // nh).permute(2, 0, 3, 1, 4)
+        positions = torch.arange(T, device=x.device)
+        allowed = positions[None, :] <= positions[queries][:, None]  # query i sees the keys up to its own token
+        return self._merge(self._attend(q, k, v, allowed))
+
+    def _attend(self, q, k, v, allowed: torch.Tensor | None):
+        """Softmax attention, causal (``allowed`` None) or where ``allowed`` (Tq, Tk) is True."""
+        if not (self.training and self.dropout > 0):
+            if allowed is None:
+                return F.scaled_dot_product_attention(q, k, v, is_causal=True)
+            return F.scaled_dot_product_attention(q, k, v, attn_mask=allowed)
+        # Training with dropout: what scaled_dot_product_attention computes then (on the CPU its fused
+        # kernel takes no dropout, so it runs these same steps), with the weights' dropout mask drawn by
+        # drwkv's cheaper Dropout.
+        scores = torch.matmul(q * q.shape[-1] ** -0.5, k.transpose(-2, -1))
+        if allowed is None:
+            Tq, Tk = scores.shape[-2:]
+            future = torch.ones(Tq, Tk, dtype=torch.bool, device=q.device).triu_(1)
+        else:
+            future = ~allowed
+        weights = self.attn_drop(scores.masked_fill_(future, float("-inf")).softmax(dim=-1))
+        return torch.matmul(weights, v)
 
     def step(self, x, cache: KVCache, layer: int):
         """Attention of the new tokens x (B,T,C) over the cache plus themselves (causally)."""
@@ -91,10 +123,12 @@ class TransformerBlock(nn.Module):
         self.mlp = nn.Sequential(
             nn.Linear(embed_dim, 4 * embed_dim), nn.GELU(), nn.Linear(4 * embed_dim, embed_dim)
         )
-        self.drop = nn.Dropout(dropout)
+        self.drop = Dropout(dropout)
 
-    def forward(self, x):
-        x = x + self.drop(self.attn(self.ln1(x)))
+    def forward(self, x, outputs: slice | None = None):
+        """``outputs``: compute only these positions' outputs (attention over every token before them)."""
+        a = self.attn(self.ln1(x), outputs)
+        x = (x if outputs is None else x[:, outputs]) + self.drop(a)
         return x + self.drop(self.mlp(self.ln2(x)))
 
     def step(self, x, cache: KVCache, layer: int):
@@ -111,10 +145,12 @@ class TransformerBackbone(nn.Module):
         )
 
     def forward(self, x, outputs: slice | None = None):
-        """Outputs at every token, or only at the positions ``outputs``."""
-        for block in self.blocks:
-            x = block(x)
-        return x if outputs is None else x[:, outputs]
+        """Outputs at every token, or only at the positions ``outputs`` (e.g. the state tokens): the last
+        block's queries, projection and MLP then run on those positions alone, as RWKV's last channel mix."""
+        last = len(self.blocks) - 1
+        for layer, block in enumerate(self.blocks):
+            x = block(x, outputs if layer == last else None)
+        return x
 
     def initial_state(self, batch: int, dtype, device, window: int | None = None):
         c = self.config
