@@ -88,12 +88,13 @@ class MatmulProbe:
 
 
 def measure(contexts=(20, 200), batch=64, rounds=5, updates_per_round=4, threads=2,
-            precisions=PRECISIONS) -> dict:
+            precisions=PRECISIONS, kinds=KINDS) -> dict:
     torch.set_num_threads(threads)
     rows, mm_rates = [], {p: [] for p in precisions}
     probes = {p: MatmulProbe(p) for p in precisions}
     for context in contexts:
-        updaters = {(kind, p): Updater(kind, context, batch, p) for kind in KINDS for p in precisions}
+        updaters = {(kind, p): Updater(kind, context, batch, p) for kind in kinds for p in precisions}
+        per_round = max(1, updates_per_round * 20 // context) if context > 20 else updates_per_round
         for job in list(updaters.values()) + list(probes.values()):  # warm-up: allocator, first-call costs
             job()
         flops = {key: updater.flops() for key, updater in updaters.items()}
@@ -106,9 +107,9 @@ def measure(contexts=(20, 200), batch=64, rounds=5, updates_per_round=4, threads
                 mm_rates[p].append(4 * probe.flops / (time.perf_counter() - start))
             for key, updater in updaters.items():
                 start = time.perf_counter()
-                for _ in range(updates_per_round):
+                for _ in range(per_round):
                     updater()
-                times[key].append((time.perf_counter() - start) / updates_per_round)
+                times[key].append((time.perf_counter() - start) / per_round)
         for (kind, p), updater in updaters.items():
             rows.append({"kind": kind, "context": context, "precision": p, "batch": batch, "threads": threads,
                          "seconds_per_update": statistics.median(times[(kind, p)]), "flops": flops[(kind, p)]})
@@ -154,6 +155,9 @@ OP_GROUPS = (  # first match wins; matched against the profiler's op names
 
 
 def op_group(name: str) -> str:
+    # A custom op's forward runs inside its autograd node ("GeneratedBackwardFor_drwkv_<op>_forward..."),
+    # which the profiler lists instead of the op: count it with its op.
+    name = name.replace("GeneratedBackwardFor_drwkv_", "drwkv::")
     for group, patterns in OP_GROUPS:
         if any(p in name for p in patterns):
             return group
@@ -189,11 +193,12 @@ def table(result: dict) -> str:
              "floor ms | floor share |", "|---|---|---|---|---|---|---|---|---|---|"]
     by = {(r["kind"], r["context"], r["precision"]): r for r in rows}
     for r in rows:
-        dt = by[("dt", r["context"], r["precision"])]
+        dt = by.get(("dt", r["context"], r["precision"]))
+        vs_dt = f"{r['updates_per_s'] / dt['updates_per_s']:.2f}x" if dt else ""
         fp32 = by.get((r["kind"], r["context"], "fp32"))
         speedup = f"{r['updates_per_s'] / fp32['updates_per_s']:.2f}x" if r["precision"] != "fp32" and fp32 else ""
         lines.append(f"| {r['context']} | {r['kind']} | {r['precision']} | {r['updates_per_s']:.2f} | "
-                     f"{1000 * r['seconds_per_update']:.0f} | {r['updates_per_s'] / dt['updates_per_s']:.2f}x | "
+                     f"{1000 * r['seconds_per_update']:.0f} | {vs_dt} | "
                      f"{speedup} | {r['flops'] / 1e9:.1f} | {1000 * r['floor_seconds']:.0f} | "
                      f"{100 * r['floor_share']:.0f}% |")
     return "\n".join(lines)
@@ -208,18 +213,21 @@ def verdicts(result: dict) -> list[str]:
     def verdict(ok):
         return "met" if ok else "MISSED"
 
+    kinds = {r["kind"] for r in result["rows"]}
     for p in precisions:
         for context in contexts:
+            if not {"dt", "drwkv6"} <= kinds:
+                break
             need = 1.0 if context <= 20 else 2.0
             ratio = by[("drwkv6", context, p)]["updates_per_s"] / by[("dt", context, p)]["updates_per_s"]
             out.append(f"{p} K={context}: drwkv6 / dt = {ratio:.2f}x (target >= {need:.0f}x): {verdict(ratio >= need)}")
     if "bf16" in precisions and "fp32" in precisions:
         for context in contexts:
-            for kind in KINDS:
+            for kind in [k for k in KINDS if k in kinds]:
                 s = by[(kind, context, "bf16")]["updates_per_s"] / by[(kind, context, "fp32")]["updates_per_s"]
                 out.append(f"K={context} {kind}: bf16 speed-up {s:.2f}x (target >= 1.5x): {verdict(s >= 1.5)}")
     if "fp32" in precisions and 20 in contexts:
-        for kind in ("dt", "drwkv6"):
+        for kind in [k for k in ("dt", "drwkv6") if k in kinds]:
             share = by[(kind, 20, "fp32")]["floor_share"]
             out.append(f"fp32 K=20 {kind}: {100 * share:.0f}% of its matmul floor (target >= 50%): "
                        f"{verdict(share >= 0.5)}")
@@ -249,19 +257,24 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--precisions", nargs="+", choices=PRECISIONS, default=list(PRECISIONS))
-    parser.add_argument("--profile", action="store_true", help="also profile DT and DRWKV6 at the first K")
+    parser.add_argument("--kinds", nargs="+", choices=KINDS, default=list(KINDS))
+    parser.add_argument("--updates", type=int, default=4,
+                        help="updates per kind per round at K = 20 (fewer at larger K: 4 x 20 / K, at least 1)")
+    parser.add_argument("--profile", action="store_true", help="also profile DT and DRWKV6 at every K")
+    parser.add_argument("--out", default="train_throughput", help="results file stem in bench/results/")
     args = parser.parse_args()
-    result = measure(tuple(args.contexts), args.batch, args.rounds, threads=args.threads,
-                     precisions=tuple(args.precisions))
+    result = measure(tuple(args.contexts), args.batch, args.rounds, args.updates, threads=args.threads,
+                     precisions=tuple(args.precisions), kinds=tuple(args.kinds))
     text = table(result) + "\n\n" + "\n".join(f"- {v}" for v in verdicts(result))
     if args.profile:
-        profiles = {f"{kind} {p} K={args.contexts[0]}": profile(kind, args.contexts[0], args.batch, p, args.threads)
-                    for kind in ("dt", "drwkv6") for p in args.precisions}
+        profiles = {f"{kind} {p} K={k}": profile(kind, k, args.batch, p, args.threads, updates=3 if k <= 20 else 1)
+                    for k in args.contexts for kind in ("dt", "drwkv6") if kind in args.kinds
+                    for p in args.precisions}
         result["profiles"] = profiles
         text += "\n\n" + profile_table(profiles)
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "train_throughput.json").write_text(json.dumps(result, indent=2))
-    (RESULTS / "train_throughput.md").write_text(text + "\n")
+    (RESULTS / f"{args.out}.json").write_text(json.dumps(result, indent=2))
+    (RESULTS / f"{args.out}.md").write_text(text + "\n")
     print(text)
 
 
