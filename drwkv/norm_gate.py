@@ -1,0 +1,64 @@
+"""The v5/v6 time mix's GroupNorm and SiLU gate as one fused op: ``group_norm_gate(y, g, weight, bias, groups, eps)``.
+
+``GroupNorm(groups)(y) * silu(g)`` for y, g of shape (M, C): each row's C channels in ``groups`` groups of
+consecutive channels, normalised by the group's mean and biased variance (``eps`` inside the square
+root), scaled and shifted per channel. torch's GroupNorm kernels are written for images (few rows, many
+pixels per channel); at the training shapes (M = B*T tokens of C = 128) its backward cost more than the
+WKV forward. The C++ op (csrc/norm_gate.cpp) makes one pass per row forward and one backward, and
+recomputes the group statistics from y instead of storing them. Under CPU autocast it runs in float32
+(its inputs are cast), like the WKV ops.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from drwkv import _extension  # noqa: F401  (loads the C++ library, which defines torch.ops.drwkv)
+from drwkv.mixed_precision import autocast_enabled
+
+__all__ = ["group_norm_gate"]
+
+_KERNEL_DTYPES = (torch.float32, torch.float64)
+
+_forward = torch.ops.drwkv.group_norm_gate_forward.default
+_backward = torch.ops.drwkv.group_norm_gate_backward.default
+
+for _op in ("group_norm_gate_forward", "group_norm_gate_backward"):
+    torch.library.register_autocast(f"drwkv::{_op}", "cpu", torch.float32)
+
+
+@torch.library.register_fake("drwkv::group_norm_gate_forward")
+def _fake_forward(y, g, weight, bias, groups, eps):
+    torch._check(y.dim() == 2 and g.shape == y.shape, lambda: "group_norm_gate: y and g must be (M,C)")
+    return y.new_empty(y.shape)
+
+
+@torch.library.register_fake("drwkv::group_norm_gate_backward")
+def _fake_backward(y, g, weight, bias, groups, eps, grad_out):
+    return y.new_empty(y.shape), g.new_empty(g.shape), weight.new_empty(weight.shape), bias.new_empty(bias.shape)
+
+
+def _setup_context(ctx, inputs, output):
+    y, g, weight, bias, groups, eps = inputs
+    ctx.save_for_backward(y, g, weight, bias)
+    ctx.groups, ctx.eps = groups, eps
+
+
+def _autograd_backward(ctx, grad_out):
+    y, g, weight, bias = ctx.saved_tensors
+    grad_y, grad_g, grad_weight, grad_bias = _backward(y, g, weight, bias, ctx.groups, ctx.eps, grad_out)
+    return grad_y, grad_g, grad_weight, grad_bias, None, None
+
+
+torch.library.register_autograd("drwkv::group_norm_gate_forward", _autograd_backward, setup_context=_setup_context)
+
+
+def group_norm_gate(y: torch.Tensor, g: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, groups: int,
+                    eps: float) -> torch.Tensor:
+    """``F.group_norm(y, groups, weight, bias, eps) * F.silu(g)`` for y, g (M, C)."""
+    tensors = (y, g, weight, bias)
+    if all(t.device.type == "cpu" for t in tensors) and (
+            autocast_enabled() or (y.dtype in _KERNEL_DTYPES and all(t.dtype == y.dtype for t in tensors))):
+        return _forward(y, g, weight, bias, groups, eps)
+    # Other dtypes and devices: the same function from torch ops.
+    return F.group_norm(y, groups, weight, bias, eps) * F.silu(g)
