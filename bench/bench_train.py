@@ -138,8 +138,8 @@ OP_GROUPS = (  # first match wins; matched against the profiler's op names
                 "aten::_scaled_dot_product", "mkldnn")),
     ("WKV kernel", ("drwkv::wkv",)),
     ("token mix", ("drwkv::token_mix",)),
-    ("dropout", ("aten::bernoulli", "aten::native_dropout", "aten::dropout")),
-    ("norm", ("layer_norm", "group_norm")),
+    ("dropout", ("aten::bernoulli", "aten::native_dropout", "aten::dropout", "drwkv::residual_dropout")),
+    ("norm", ("layer_norm", "group_norm")),  # also drwkv::group_norm_gate (GroupNorm and SiLU gate)
     ("optimizer", ("Optimizer.", "aten::_foreach", "aten::_fused_adam", "aten::addcdiv", "aten::addcmul",
                    "aten::lerp", "aten::sqrt")),
     ("copy / layout", ("aten::copy_", "aten::_to_copy", "aten::clone", "aten::cat", "aten::stack",

@@ -19,11 +19,13 @@ from __future__ import annotations
 import math
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from drwkv import ops, reference
+from drwkv.dropout import residual_dropout
+from drwkv.mixed_precision import autocast_enabled
 from drwkv.models.window import TokenWindow, window_step
+from drwkv.norm_gate import group_norm_gate
 from drwkv.token_mix import token_mix, token_shift
 
 
@@ -63,6 +65,24 @@ class ReluSquare(torch.autograd.Function):
     def backward(ctx, grad):
         (r,) = ctx.saved_tensors
         return (grad * r).mul_(2.0)  # in place: no second (B*T, hidden) allocation
+
+
+class FirstAndRest(torch.autograd.Function):
+    """(n, ...) -> (its slice 0, its slices 1..n-1), both views. Slicing twice would give a backward that
+    fills a zero tensor of the whole (n, ...) shape for each slice and adds the two; this one writes both
+    gradients into one new tensor."""
+
+    @staticmethod
+    def forward(ctx, x):
+        ctx.shape = x.shape
+        return x[0], x[1:]
+
+    @staticmethod
+    def backward(ctx, grad_first, grad_rest):
+        out = (grad_first if grad_first is not None else grad_rest).new_empty(ctx.shape)
+        out[0] = grad_first if grad_first is not None else 0
+        out[1:] = grad_rest if grad_rest is not None else 0
+        return out
 
 
 class StackedLinear(nn.Module):
@@ -176,7 +196,8 @@ class MatrixTimeMix(nn.Module):
         r, k, v, g, w = self.mixed_inputs(x, prev)
         y, wkv_state = self.wkv(r.view(B, T, H, N), k.view(B, T, H, N), v.view(B, T, H, N), w,
                                 self.time_first, wkv_state)
-        y = self.ln_x(y.reshape(B * T, C)) * F.silu(g)
+        # ln_x(y) * silu(g) in one fused op (drwkv.norm_gate); ln_x holds its parameters.
+        y = group_norm_gate(y.reshape(B * T, C), g, self.ln_x.weight, self.ln_x.bias, H, self.ln_x.eps)
         return self.output(y).view(B, T, C), x[:, -1], wkv_state
 
 
@@ -231,16 +252,19 @@ class TimeMix6(MatrixTimeMix):
         B, T, C = x.shape
         R = self.mix_w2.shape[1]
         # Data-dependent lerp weights: mix - tanh(lerp(x_prev, x, mix_x) W1) W2, one rank-R branch each
-        # (mix - lora: RWKV-LM adds to maa = 1 - mix).
+        # (mix - lora: RWKV-LM adds to maa = 1 - mix). The five branches run as one GEMM over the stacked
+        # first factors (C, 5R) and one batched GEMM over the second factors (5, R, C); one token mix
+        # then makes the five inputs (decay, r, k, v, g).
         lora = torch.tanh(token_mix(x, prev, self.mix_x).view(B * T, C) @ self.mix_w1)  # (B*T, 5R)
-        # The decay's input and r, k, v, g's are mixed by two calls, not by slicing one (5, B*T, C)
-        # result: a slice's backward fills a zero tensor of the whole result and adds into it.
-        lora_w = lora[:, :R] @ self.mix_w2[0]
-        lora_rkvg = torch.bmm(lora[:, R:].view(B * T, 4, R).transpose(0, 1), self.mix_w2[1:])  # (4, B*T, C)
-        xw = token_mix(x, prev, self.mix[:1], lora_w.view(1, B, T, C)).view(B * T, C)
-        xs = token_mix(x, prev, self.mix[1:], lora_rkvg.view(4, B, T, C)).view(4, B * T, C)
+        lora = torch.bmm(lora.view(B * T, 5, R).transpose(0, 1), self.mix_w2)  # (5, B*T, C)
+        mixed = token_mix(x, prev, self.mix, lora.view(5, B, T, C)).view(5, B * T, C)
+        xw, xs = FirstAndRest.apply(mixed)
         r, k, v, g = self.rkvg(xs).unbind(0)
-        w = self.time_decay + torch.tanh(xw @ self.decay_w1) @ self.decay_w2
+        lora_w = torch.tanh(xw @ self.decay_w1)
+        if autocast_enabled():  # the base decay is added in float32, not rounded to bf16 inside addmm
+            w = self.time_decay + lora_w @ self.decay_w2
+        else:
+            w = torch.addmm(self.time_decay, lora_w, self.decay_w2)
         return r, k, v, g, w.view(B, T, self.n_heads, self.head_size)
 
 
@@ -263,10 +287,14 @@ class RWKVBlock(nn.Module):
     def forward(self, x, state, outputs: slice | None = None):
         """``outputs``: return only these positions (the state is the same either way)."""
         att_prev, wkv_state, ffn_prev = state if state is not None else (None, None, None)
+        # x + drop(out) as one fused op (drwkv.dropout); self.drop holds p (and tells the fused step that
+        # dropout is active in training mode).
+        p, training = self.drop.p, self.drop.training
         out, att_prev, wkv_state = self.att(self.ln1(x), att_prev, wkv_state)
-        x = x + self.drop(out)
+        x = residual_dropout(x, out, p, training)
         out, ffn_prev = self.ffn(self.ln2(x), ffn_prev, outputs)
-        return (x if outputs is None else x[:, outputs]) + self.drop(out), (att_prev, wkv_state, ffn_prev)
+        x = residual_dropout(x if outputs is None else x[:, outputs], out, p, training)
+        return x, (att_prev, wkv_state, ffn_prev)
 
 
 class RWKVBackbone(nn.Module):
