@@ -200,3 +200,31 @@ def test_dt_last_block_on_the_output_positions_alone_is_the_full_forward_there(d
         part_grad, = torch.autograd.grad(part.square().sum(), x)
         torch.testing.assert_close(part, full[:, outputs], rtol=1e-5, atol=1e-6)
         torch.testing.assert_close(part_grad, x_grad, rtol=1e-5, atol=1e-6)
+
+
+def test_dt_with_dropout_under_bf16_autocast_matches_float32_with_the_same_masks():
+    # The masks depend only on torch's generator and the shapes, so the same seed gives fp32 and bf16
+    # the same masks: the two training-mode forwards then differ by bf16 rounding alone.
+    from drwkv.mixed_precision import autocast_context
+    from drwkv.training.trainer import masked_action_loss
+
+    torch.manual_seed(0)
+    model = make_model("dt", 11, 3, embed_dim=64, n_layers=2, n_heads=2, dropout=0.1, context_len=10).train()
+    g = torch.Generator().manual_seed(1)
+    states, actions = torch.randn(8, 10, 11, generator=g), torch.rand(8, 10, 3, generator=g) * 2 - 1
+    rtg, timesteps = torch.randn(8, 10, generator=g), torch.randint(0, 90, (8, 1), generator=g) + torch.arange(10)
+    mask = torch.ones(8, 10, dtype=torch.bool)
+    results = {}
+    for precision in ("fp32", "bf16"):
+        model.zero_grad(set_to_none=True)
+        torch.manual_seed(42)
+        with autocast_context(precision):
+            predicted = model(states, actions, rtg, timesteps, padding_mask=mask)
+            loss = masked_action_loss(predicted, actions, mask)
+        loss.backward()
+        grads = torch.cat([p.grad.flatten() for p in model.parameters()])
+        assert grads.dtype == torch.float32 and torch.isfinite(grads).all()
+        results[precision] = predicted.detach().float(), grads
+    (out32, g32), (out16, g16) = results["fp32"], results["bf16"]
+    assert (out16 - out32).abs().max().item() <= 0.02
+    assert ((g16 - g32).norm() / g32.norm()).item() <= 0.03
