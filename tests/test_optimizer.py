@@ -42,3 +42,28 @@ def test_a_checkpoint_of_the_unfused_optimizer_resumes_fused(tmp_path):
     new = Trainer(make_model("dt", 5, 3, embed_dim=16, n_layers=1, n_heads=2), None, **kwargs)
     new.load_checkpoint(tmp_path / "checkpoint.pt")
     assert all(group["fused"] for group in new.optimizer.param_groups)
+
+
+def test_the_fused_rwkv_step_sees_the_weights_of_every_update():
+    # The fused AdamW does not bump the parameters' version counters by itself; the trainer does, so the
+    # fused recurrent step (which re-packs its weights when their versions change) never acts on stale ones.
+    from drwkv.training.segments import Batch
+
+    torch.manual_seed(0)
+    model = make_model("drwkv6", 5, 3, embed_dim=32, n_layers=1, head_size=16, context_len=4, max_ep_len=64)
+    trainer = Trainer(model, None, batch_size=4, learning_rate=1e-2, weight_decay=1e-4, betas=(0.9, 0.999),
+                      warmup_steps=0, grad_clip=1.0, seed=0)
+    g = torch.Generator().manual_seed(1)
+    batch = Batch(states=torch.randn(4, 4, 5, generator=g), actions=torch.rand(4, 4, 3, generator=g) * 2 - 1,
+                  returns_to_go=torch.randn(4, 4, generator=g), timesteps=torch.arange(4).repeat(4, 1),
+                  padding_mask=torch.ones(4, 4, dtype=torch.bool))
+    obs, rtg, t = torch.randn(2, 5, generator=g), torch.ones(2), torch.zeros(2, dtype=torch.long)
+
+    def act(fused):
+        model.eval()
+        actions, _ = model.step(model.initial_state(2), rtg, obs, t, fused=fused)
+        return actions
+
+    for _ in range(3):
+        trainer.update(batch)
+        torch.testing.assert_close(act(fused=True), act(fused=False), rtol=1e-5, atol=1e-6)

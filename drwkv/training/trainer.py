@@ -134,6 +134,10 @@ class Trainer:
         total.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.grad_clip)
         self.optimizer.step()
+        if any(group.get("fused") for group in self.optimizer.param_groups):
+            # The fused AdamW updates the parameters in place without bumping their version counters;
+            # whatever checks them (the fused RWKV step re-packs its weights when they change) must see it.
+            torch.autograd.graph.increment_version([p for g in self.optimizer.param_groups for p in g["params"]])
         self.scheduler.step()
         self.state.step += 1
         return float(loss.detach())
