@@ -138,7 +138,7 @@ OP_GROUPS = (  # first match wins; matched against the profiler's op names
                 "aten::_scaled_dot_product", "mkldnn")),
     ("WKV kernel", ("drwkv::wkv",)),
     ("token mix", ("drwkv::token_mix",)),
-    ("dropout", ("aten::bernoulli", "aten::native_dropout", "aten::dropout", "drwkv::residual_dropout")),
+    ("dropout", ("aten::bernoulli", "aten::native_dropout", "aten::dropout", "drwkv::dropout_mask")),
     ("norm", ("layer_norm", "group_norm")),  # also drwkv::group_norm_gate (GroupNorm and SiLU gate)
     ("optimizer", ("Optimizer.", "aten::_foreach", "aten::_fused_adam", "aten::addcdiv", "aten::addcmul",
                    "aten::lerp", "aten::sqrt")),

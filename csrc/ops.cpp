@@ -3,7 +3,6 @@
 #include <Python.h>
 #include <torch/library.h>
 
-#include "dropout.h"
 #include "norm_gate.h"
 #include "rwkv_step.h"
 #include "token_mix.h"
@@ -38,8 +37,6 @@ TORCH_LIBRARY(drwkv, m) {
   m.def(
       "group_norm_gate_backward(Tensor y, Tensor g, Tensor weight, Tensor bias, int groups, float eps,"
       " Tensor grad_out) -> (Tensor, Tensor, Tensor, Tensor)");
-  m.def("residual_dropout_forward(Tensor x, Tensor out, float p, int seed) -> Tensor");
-  m.def("residual_dropout_backward(Tensor grad, float p, int seed) -> Tensor");
   m.def("rwkv_pack(Tensor[] params, int[] dims, float[] scalars) -> Tensor");
   m.def(
       "rwkv_step(Tensor[] params, Tensor(a!) packed, Tensor(b!)[] state, Tensor returns_to_go, Tensor observations,"
@@ -57,8 +54,6 @@ TORCH_LIBRARY_IMPL(drwkv, CPU, m) {
   m.impl("token_mix_backward", &drwkv::token_mix_backward);
   m.impl("group_norm_gate_forward", &drwkv::group_norm_gate_forward);
   m.impl("group_norm_gate_backward", &drwkv::group_norm_gate_backward);
-  m.impl("residual_dropout_forward", &drwkv::residual_dropout_forward);
-  m.impl("residual_dropout_backward", &drwkv::residual_dropout_backward);
   m.impl("rwkv_pack", &drwkv::rwkv_pack);
   m.impl("rwkv_step", &drwkv::rwkv_step);
 }

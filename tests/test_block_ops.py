@@ -1,14 +1,11 @@
-"""The fused block ops against their definitions in plain torch: GroupNorm + SiLU gate
-(drwkv.norm_gate) and residual dropout (drwkv.dropout)."""
+"""The fused GroupNorm + SiLU gate (drwkv.norm_gate) against its definition in plain torch."""
 import pytest
 import torch
 import torch.nn.functional as F
 
-from drwkv.dropout import residual_dropout
 from drwkv.norm_gate import group_norm_gate
 
 GN = torch.ops.drwkv.group_norm_gate_forward.default
-RD = torch.ops.drwkv.residual_dropout_forward.default
 
 
 def gn_inputs(M=37, C=12, dtype=torch.float64, seed=0):
@@ -71,68 +68,3 @@ def test_group_norm_gate_falls_back_for_other_dtypes_and_checks_shapes():
         GN(y, g, w, b, 5, 1e-5)
     with pytest.raises(RuntimeError, match="g must be"):
         GN(y, g[:3], w, b, 3, 1e-5)
-
-
-# ----------------------------------------------------------------------------------------------------
-# Residual dropout
-# ----------------------------------------------------------------------------------------------------
-def rd_inputs(shape=(8, 30, 64), dtype=torch.float64, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return tuple(torch.randn(*shape, generator=g, dtype=dtype).requires_grad_() for _ in range(2))
-
-
-@pytest.mark.parametrize("p", [0.1, 0.5])
-def test_residual_dropout_is_x_plus_a_scaled_bernoulli_mask(p):
-    x, out = rd_inputs(shape=(64, 60, 128), dtype=torch.float32)
-    torch.manual_seed(0)
-    result = residual_dropout(x, out, p, training=True)
-    kept = (result - x).detach() != 0
-    frac = kept.double().mean().item()
-    n = kept.numel()
-    assert abs(frac - (1 - p)) < 5 * (p * (1 - p) / n) ** 0.5  # five standard deviations
-    torch.testing.assert_close((result - x)[kept], out[kept] / (1 - p))
-    # Masks of neighbouring rows and channels are not correlated (the hash mixes the index).
-    k = kept.double() - (1 - p)
-    assert abs((k[:, 1:] * k[:, :-1]).mean().item()) < 5 * p * (1 - p) / (n**0.5)
-    assert abs((k[..., 1:] * k[..., :-1]).mean().item()) < 5 * p * (1 - p) / (n**0.5)
-    # The backward recomputes the forward's mask: d result / d out = mask / (1 - p), d result / d x = 1.
-    grad_x, grad_out = torch.autograd.grad(result.sum(), (x, out))
-    assert torch.equal(grad_x, torch.ones_like(x))
-    torch.testing.assert_close(grad_out, kept.float() / (1 - p))
-
-
-def test_residual_dropout_seeded_by_torch_and_independent_of_threads():
-    x, out = rd_inputs(shape=(16, 50, 64), dtype=torch.float32)
-    threads = torch.get_num_threads()
-    results = []
-    for n in (1, 2, 1):
-        torch.set_num_threads(n)
-        try:
-            torch.manual_seed(3)
-            results.append(residual_dropout(x, out, 0.1, training=True))
-        finally:
-            torch.set_num_threads(threads)
-    assert torch.equal(results[0], results[1]) and torch.equal(results[0], results[2])
-    assert not torch.equal(results[0], residual_dropout(x, out, 0.1, training=True))  # a new seed, a new mask
-
-
-def test_residual_dropout_eval_or_zero_p_is_the_plain_sum_and_gradcheck():
-    x, out = rd_inputs()
-    assert torch.equal(residual_dropout(x, out, 0.1, training=False), x + out)
-    assert torch.equal(residual_dropout(x, out, 0.0, training=True), x + out)
-    x, out = rd_inputs(shape=(2, 3, 5))
-    assert torch.autograd.gradcheck(lambda a, b: RD(a, b, 0.3, 12345), (x, out))
-
-
-def test_residual_dropout_opcheck_autocast_and_fallback():
-    x, out = rd_inputs(dtype=torch.float32)
-    torch.library.opcheck(RD, (x, out, 0.2, 7))
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        result = residual_dropout(x, out.bfloat16(), 0.2, training=True)
-    assert result.dtype == torch.float32
-    result.sum().backward()
-    assert out.grad.dtype == torch.float32
-    xb, ob = rd_inputs(dtype=torch.bfloat16)
-    assert residual_dropout(xb, ob, 0.2, training=True).dtype == torch.bfloat16
-    with pytest.raises(RuntimeError, match="p must be"):
-        RD(x, out, 1.0, 0)

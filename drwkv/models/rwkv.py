@@ -22,8 +22,8 @@ import torch
 from torch import nn
 
 from drwkv import ops, reference
-from drwkv.dropout import residual_dropout
 from drwkv.mixed_precision import autocast_enabled
+from drwkv.models.dropout import Dropout
 from drwkv.models.window import TokenWindow, window_step
 from drwkv.norm_gate import group_norm_gate
 from drwkv.token_mix import token_mix, token_shift
@@ -282,19 +282,15 @@ class RWKVBlock(nn.Module):
         self.att = TIME_MIXES[config.kind](config, layer)
         self.ln2 = nn.LayerNorm(C)
         self.ffn = ChannelMix(C, config.channel_mix_dim, layer, config.n_layers, cubed=config.kind == "drwkv6")
-        self.drop = nn.Dropout(config.rwkv_residual_dropout)
+        self.drop = Dropout(config.rwkv_residual_dropout)
 
     def forward(self, x, state, outputs: slice | None = None):
         """``outputs``: return only these positions (the state is the same either way)."""
         att_prev, wkv_state, ffn_prev = state if state is not None else (None, None, None)
-        # x + drop(out) as one fused op (drwkv.dropout); self.drop holds p (and tells the fused step that
-        # dropout is active in training mode).
-        p, training = self.drop.p, self.drop.training
         out, att_prev, wkv_state = self.att(self.ln1(x), att_prev, wkv_state)
-        x = residual_dropout(x, out, p, training)
+        x = x + self.drop(out)
         out, ffn_prev = self.ffn(self.ln2(x), ffn_prev, outputs)
-        x = residual_dropout(x if outputs is None else x[:, outputs], out, p, training)
-        return x, (att_prev, wkv_state, ffn_prev)
+        return (x if outputs is None else x[:, outputs]) + self.drop(out), (att_prev, wkv_state, ffn_prev)
 
 
 class RWKVBackbone(nn.Module):
