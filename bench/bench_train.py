@@ -90,7 +90,8 @@ class MatmulProbe:
 def measure(contexts=(20, 200), batch=64, rounds=5, updates_per_round=4, threads=2,
             precisions=PRECISIONS, kinds=KINDS) -> dict:
     torch.set_num_threads(threads)
-    rows, mm_rates = [], {p: [] for p in precisions}
+    # The mm rate of each context's own rounds: a load that changes between contexts moves both alike.
+    rows, mm_rates = [], {(c, p): [] for c in contexts for p in precisions}
     probes = {p: MatmulProbe(p) for p in precisions}
     for context in contexts:
         updaters = {(kind, p): Updater(kind, context, batch, p) for kind in kinds for p in precisions}
@@ -104,7 +105,7 @@ def measure(contexts=(20, 200), batch=64, rounds=5, updates_per_round=4, threads
                 start = time.perf_counter()
                 for _ in range(4):
                     probe()
-                mm_rates[p].append(4 * probe.flops / (time.perf_counter() - start))
+                mm_rates[(context, p)].append(4 * probe.flops / (time.perf_counter() - start))
             for key, updater in updaters.items():
                 start = time.perf_counter()
                 for _ in range(per_round):
@@ -113,13 +114,15 @@ def measure(contexts=(20, 200), batch=64, rounds=5, updates_per_round=4, threads
         for (kind, p), updater in updaters.items():
             rows.append({"kind": kind, "context": context, "precision": p, "batch": batch, "threads": threads,
                          "seconds_per_update": statistics.median(times[(kind, p)]), "flops": flops[(kind, p)]})
-    rates = {p: statistics.median(r) for p, r in mm_rates.items()}
+    rates = {key: statistics.median(r) for key, r in mm_rates.items()}
     for r in rows:
         r["updates_per_s"] = 1.0 / r["seconds_per_update"]
-        r["floor_seconds"] = r["flops"] / rates[r["precision"]]
+        r["mm_gflops"] = rates[(r["context"], r["precision"])] / 1e9
+        r["floor_seconds"] = r["flops"] / rates[(r["context"], r["precision"])]
         r["floor_share"] = r["floor_seconds"] / r["seconds_per_update"]
     return {"cpu": cpu_name(), "bf16_hardware": bf16_hardware(), "threads": threads, "rounds": rounds,
-            "mm_size": MM_SIZE, "mm_gflops": {p: rate / 1e9 for p, rate in rates.items()}, "rows": rows}
+            "mm_size": MM_SIZE,
+            "mm_gflops": {f"K={c}": {p: rates[(c, p)] / 1e9 for p in precisions} for c in contexts}, "rows": rows}
 
 
 def cpu_name() -> str:
@@ -187,8 +190,9 @@ def table(result: dict) -> str:
     rows = result["rows"]
     rates = result["mm_gflops"]
     lines = [f"CPU: {result['cpu']} ({result['bf16_hardware'] or 'no AMX/AVX512-BF16'}), "
-             f"{result['threads']} threads, {result['rounds']} rounds; torch.mm {MM_SIZE}^3: "
-             + ", ".join(f"{p} {rate:.0f} GFLOP/s" for p, rate in rates.items()), "",
+             f"{result['threads']} threads, {result['rounds']} rounds; torch.mm {MM_SIZE}^3 in each K's rounds: "
+             + "; ".join(f"{k} " + ", ".join(f"{p} {rate:.0f} GFLOP/s" for p, rate in by_p.items())
+                         for k, by_p in rates.items()), "",
              "| K | kind | precision | updates/s | ms/update | vs DT | bf16 speed-up | GFLOP/update | "
              "floor ms | floor share |", "|---|---|---|---|---|---|---|---|---|---|"]
     by = {(r["kind"], r["context"], r["precision"]): r for r in rows}
