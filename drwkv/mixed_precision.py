@@ -3,7 +3,7 @@ a run, and the check that the CPU can make bf16 fast.
 
 Under ``torch.autocast("cpu", dtype=torch.bfloat16)`` the matrix products run in bf16, but a WKV
 recurrence must not: its state sums thousands of decayed terms, and bf16's 8-bit mantissa would lose
-them. So every ``drwkv::*`` op (the WKV kernels and the token-shift mix) is registered to cast its
+them. So every ``drwkv::*`` op (the WKV kernels, the token-shift mix, the GroupNorm + gate) is registered to cast its
 floating inputs to float32 and run with autocast off. Its results come back in float32; autograd casts
 their gradients back to each input's own dtype (bf16 for a matmul output, float32 for a parameter), so
 training sees no dtype mismatch. The wrappers in ``drwkv.ops`` and ``drwkv.token_mix`` accept mixed
@@ -29,7 +29,7 @@ PRECISIONS = ("fp32", "bf16")
 # Every custom op of the library, forward and backward (a backward can be reached under autocast by
 # double backward or by an opcheck that calls it directly).
 _OPS = ("wkv4_forward", "wkv4_backward", "wkv5_forward", "wkv5_backward", "wkv6_forward", "wkv6_backward",
-        "token_mix_forward", "token_mix_backward")
+        "token_mix_forward", "token_mix_backward", "group_norm_gate_forward", "group_norm_gate_backward")
 
 for _op in _OPS:
     torch.library.register_autocast(f"drwkv::{_op}", "cpu", torch.float32)

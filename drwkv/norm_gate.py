@@ -23,10 +23,6 @@ _KERNEL_DTYPES = (torch.float32, torch.float64)
 _forward = torch.ops.drwkv.group_norm_gate_forward.default
 _backward = torch.ops.drwkv.group_norm_gate_backward.default
 
-for _op in ("group_norm_gate_forward", "group_norm_gate_backward"):
-    torch.library.register_autocast(f"drwkv::{_op}", "cpu", torch.float32)
-
-
 @torch.library.register_fake("drwkv::group_norm_gate_forward")
 def _fake_forward(y, g, weight, bias, groups, eps):
     torch._check(y.dim() == 2 and g.shape == y.shape, lambda: "group_norm_gate: y and g must be (M,C)")

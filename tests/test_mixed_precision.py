@@ -225,3 +225,14 @@ def test_this_cpu_is_detected():
     flags = open("/proc/cpuinfo").read().split()
     expected = "AMX" if "amx_tile" in flags else "AVX512-BF16" if "avx512_bf16" in flags else None
     assert bf16_hardware() == expected
+
+
+def test_every_training_op_has_the_float32_autocast_rule():
+    # A new op that misses the rule would run its recurrence or statistics in bf16 under autocast.
+    # rwkv_pack / rwkv_step are inference-only and take float32/float64 weights (autocast casts nothing
+    # for an op without a rule, and the fused step refuses other dtypes).
+    names = sorted(n for n in torch._C._dispatch_get_all_op_names() if n.startswith("drwkv::"))
+    training_ops = [n for n in names if n not in ("drwkv::rwkv_pack", "drwkv::rwkv_step")]
+    assert "drwkv::group_norm_gate_forward" in training_ops and "drwkv::wkv6_backward" in training_ops
+    missing = [n for n in training_ops if not torch._C._dispatch_has_kernel_for_dispatch_key(n, "AutocastCPU")]
+    assert missing == []
