@@ -104,6 +104,10 @@ def _callbacks(args, workdir: Path, progress: dict):
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm import tqdm
 
+    from drwkv.datasets.reference_scores import reference_scores
+
+    expert_reference = reference_scores(args.env)[1] or 0.0
+
     class Trainer(BaseCallback):
         def _on_training_start(self) -> None:
             self.bar = tqdm(total=args.steps, initial=self.model.num_timesteps, unit="step",
@@ -129,7 +133,7 @@ def _callbacks(args, workdir: Path, progress: dict):
                 self.bar.set_postfix(postfix)
             # Snapshot before checkpoint: the checkpoint's progress.json then records the snapshot taken at
             # the same step, so a resume from it loses no snapshot record.
-            if args.snapshot_every and steps % args.snapshot_every == 0:
+            if args.snapshot_every and steps % args.snapshot_every == 0 or self.dense_snapshot_due(steps):
                 self.snapshot()
             if steps % args.checkpoint_every == 0:
                 self.checkpoint()
@@ -160,6 +164,19 @@ def _callbacks(args, workdir: Path, progress: dict):
             if args.commit_checkpoints:
                 export_weights_only(workdir, committed_run_dir(args.name, args.seed, Path(args.out_dir)), progress,
                                     args.env)
+
+        def dense_snapshot_due(self, steps: int) -> bool:
+            """With --dense-snapshot-every: also snapshot that often while the latest snapshot's sampled
+            return lies in DENSE_SNAPSHOT_WINDOW of the env's D4RL expert return, where `levels` looks for
+            medium (a run can cross it within one regular interval: hopper-tqc went from 477 to 1,920
+            between two snapshots 10k steps apart)."""
+            every = args.dense_snapshot_every
+            if not every or steps % every or not progress.get("snapshots"):
+                return False
+            low, high = DENSE_SNAPSHOT_WINDOW
+            latest = progress["snapshots"][-1]
+            value = latest.get("sampled_return_mean", latest["return_mean"])
+            return low * expert_reference <= value <= high * expert_reference
 
         def snapshot(self) -> None:
             """Actors along the run, for medium-replay style datasets."""
@@ -230,6 +247,11 @@ def committed_run_dir(name: str, seed: int, out_dir: Path | None = None) -> Path
     """Where a run's weights-only checkpoint is committed (model + optimiser, no replay buffer)."""
     return (out_dir or POLICY_DIR) / "runs" / f"{name}-seed{seed}"
 
+
+# --dense-snapshot-every applies while the latest snapshot's sampled return lies in this range, as fractions
+# of the D4RL expert return: around `levels`' medium (0.25-0.45 of the expert, which lands near that
+# reference when the expert reaches the >= 90 target).
+DENSE_SNAPSHOT_WINDOW = (0.15, 0.5)
 
 # Snapshots kept with a committed checkpoint: those at most this fraction of the best return so far, or of
 # the env's D4RL expert return where it has one (the level an expert must reach), whichever is higher: the
@@ -696,6 +718,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="with --stop-success: the final evaluation must reach this, else training goes on "
                         "(default 0.9)")
     t.add_argument("--snapshot-every", type=int, default=0, help="save actors along the run (medium-replay)")
+    t.add_argument("--dense-snapshot-every", type=int, default=0,
+                   help="also snapshot this often while the latest snapshot's sampled return is 0.15-0.5 of the "
+                        "env's D4RL expert return, around where `levels` picks medium (D4RL envs only)")
     t.add_argument("--export-snapshots", action="store_true", help="commit-ready copies of the snapshots")
     t.add_argument("--commit-checkpoints", action="store_true",
                    help="at every checkpoint, also write a weights-only copy (no replay buffer) to "
@@ -749,6 +774,15 @@ def main(argv: list[str] | None = None) -> int:
         args.buffer_size = args.buffer_size or args.steps
         if args.stop_success is None and args.stop_return is None:
             args.eval_every = 0
+        if args.dense_snapshot_every:
+            from drwkv.datasets.reference_scores import reference_scores
+
+            if reference_scores(args.env)[1] is None:
+                raise SystemExit(f"--dense-snapshot-every: {args.env} has no D4RL expert return to place its "
+                                 "window; use --snapshot-every alone")
+            if args.dense_snapshot_every < 0 or (args.snapshot_every and args.snapshot_every % args.dense_snapshot_every):
+                raise SystemExit("--dense-snapshot-every must be positive and divide --snapshot-every, got "
+                                 f"{args.dense_snapshot_every} and {args.snapshot_every}")
         if args.stop_success is not None and args.target_success is None:
             args.target_success = 0.9
         try:

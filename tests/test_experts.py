@@ -214,3 +214,26 @@ def test_weights_only_export_keeps_medium_candidates_and_skips_lost_snapshots(tm
     experts.export_weights_only(work, tmp_path / "third", progress)
     assert sorted(p.name for p in (tmp_path / "third" / "snapshots").iterdir()) == [
         "step00010000.npz", "step00020000.npz"]
+
+
+def test_dense_snapshots_inside_the_medium_window_only(tmp_path, monkeypatch):
+    import importlib
+
+    refs = importlib.import_module("drwkv.datasets.reference_scores")  # the package re-exports the function
+
+    out, work = tmp_path / "out", tmp_path / "work"
+    with pytest.raises(SystemExit, match="has no D4RL expert return"):
+        _pendulum_run(out, work, "--steps", "200", "--dense-snapshot-every", "50")
+    monkeypatch.setattr(refs, "reference_scores", lambda name: (-1000.0, 100.0))
+    with pytest.raises(SystemExit, match="must be positive and divide --snapshot-every"):
+        _pendulum_run(out, work, "--steps", "200", "--dense-snapshot-every", "30")
+    # A window wide enough for any Pendulum return: every 50 steps once a first snapshot exists.
+    monkeypatch.setattr(experts, "DENSE_SNAPSHOT_WINDOW", (-100.0, 100.0))
+    _pendulum_run(out, work, "--steps", "250", "--dense-snapshot-every", "50")
+    progress = json.loads((work / "progress.json").read_text())
+    assert [s["steps"] for s in progress["snapshots"]] == [100, 150, 200, 250]
+    # A window no return reaches: the regular interval only.
+    monkeypatch.setattr(experts, "DENSE_SNAPSHOT_WINDOW", (50.0, 60.0))
+    _pendulum_run(out, tmp_path / "work2", "--steps", "250", "--dense-snapshot-every", "50")
+    progress = json.loads((tmp_path / "work2" / "progress.json").read_text())
+    assert [s["steps"] for s in progress["snapshots"]] == [100, 200]
