@@ -64,6 +64,10 @@ def test_the_fused_rwkv_step_sees_the_weights_of_every_update():
         actions, _ = model.step(model.initial_state(2), rtg, obs, t, fused=fused)
         return actions
 
+    previous = act(fused=True)  # packs the weights before any update (the repro's case)
     for _ in range(3):
         trainer.update(batch)
-        torch.testing.assert_close(act(fused=True), act(fused=False), rtol=1e-5, atol=1e-6)
+        now = act(fused=True)
+        torch.testing.assert_close(now, act(fused=False), rtol=1e-5, atol=1e-6)
+        assert not torch.allclose(now, previous), "the fused step did not see the update"
+        previous = now
