@@ -9,7 +9,10 @@ Python path stays the reference (``step(..., fused=False)``).
 The op receives the parameters on every call, in the order below (it checks each one's shape), and
 compares their version counters and storage with those recorded at packing: any change - an optimiser
 step, ``load_state_dict``, an in-place edit - re-packs before the step. Packing again after a dtype
-change is this module's job (the op cannot change its buffer's dtype).
+change is this module's job (the op cannot change its buffer's dtype). One exception: torch's fused CPU
+AdamW (``fused=True``) updates parameters without bumping their versions. drwkv's trainer bumps them
+after each step; a training loop of your own with a fused optimiser must call
+``torch.autograd.graph.increment_version`` on the parameters, or the step keeps the old weights.
 """
 from __future__ import annotations
 
