@@ -117,6 +117,7 @@ def _callbacks(args, workdir: Path, progress: dict):
             self.last_time = time.perf_counter()
             self.stop_reason = None
             self.interrupted_by = None  # a SIGINT / SIGTERM: checkpoint, then stop
+            self.last_quick: tuple[int, dict] = (-1, {})  # (step, result) of the latest snapshot's evaluation
 
         def _on_step(self) -> bool:
             self.bar.update(self.training_env.num_envs)
@@ -182,6 +183,7 @@ def _callbacks(args, workdir: Path, progress: dict):
             """Actors along the run, for medium-replay style datasets."""
             actor = actor_from_sb3(self.model)
             quick = evaluate(args.env, actor, episodes=args.quick_eval_episodes, quick=True)
+            self.last_quick = (self.model.num_timesteps, quick)  # check_stop at this step reuses it
             quick = {"return_mean": quick["deterministic"]["return_mean"],
                      "sampled_return_mean": quick["sampled"]["return_mean"]}
             path = workdir / "snapshots" / f"step{self.model.num_timesteps:08d}.npz"
@@ -191,8 +193,11 @@ def _callbacks(args, workdir: Path, progress: dict):
             tqdm.write(f"snapshot {path.name}: return {quick['return_mean']:.1f}")
 
         def check_stop(self) -> bool:
-            quick = evaluate(args.env, actor_from_sb3(self.model), episodes=args.quick_eval_episodes,
-                             quick=True)
+            if self.last_quick[0] == self.model.num_timesteps:  # a snapshot evaluated this policy just now
+                quick = self.last_quick[1]
+            else:
+                quick = evaluate(args.env, actor_from_sb3(self.model), episodes=args.quick_eval_episodes,
+                                 quick=True)
             det, success = quick["deterministic"], quick.get("success_rate")
             progress.setdefault("evaluations", []).append(
                 {"steps": int(self.model.num_timesteps), "return_mean": det["return_mean"],
@@ -595,18 +600,27 @@ def _target_steps(progress: dict) -> int | None:
     return None
 
 
-def run_status(name: str, path: Path, progress: dict) -> dict:
-    """One run's steps, latest evaluated return (D4RL-normalised where the env has references) and ETA."""
+def _evaluated(progress: dict) -> list[dict]:
+    """A run's quick evaluations (snapshots and early-stop checks) in step order."""
+    return sorted(progress.get("snapshots", []) + progress.get("evaluations", []), key=lambda e: e["steps"])
+
+
+def _run_reference_scores(run: str) -> tuple[float | None, float | None]:
+    """D4RL's (random, expert) returns for a run folder such as 'hopper-tqc-seed0', or (None, None)."""
     from drwkv.datasets.reference_scores import reference_scores
 
+    return reference_scores(run.rsplit("-seed", 1)[0].split("-")[0])
+
+
+def run_status(name: str, path: Path, progress: dict) -> dict:
+    """One run's steps, latest evaluated return (D4RL-normalised where the env has references) and ETA."""
     steps, seconds = int(progress.get("steps", 0)), float(progress.get("train_seconds", 0.0))
     target = _target_steps(progress)
-    evaluated = sorted(progress.get("snapshots", []) + progress.get("evaluations", []), key=lambda e: e["steps"])
+    evaluated = _evaluated(progress)
     latest = evaluated[-1] if evaluated else None
     latest_return = None if latest is None else latest.get("sampled_return_mean", latest.get("return_mean"))
     best = max((e.get("sampled_return_mean", e.get("return_mean")) for e in evaluated), default=None)
-    env = name.rsplit("-seed", 1)[0].split("-")[0]
-    low, high = reference_scores(env)
+    low, high = _run_reference_scores(name)
 
     def normalised(value):
         return None if value is None or low is None else 100 * (value - low) / (high - low)
@@ -642,16 +656,14 @@ def plot_curves(rows: list[dict], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from drwkv.datasets.reference_scores import reference_scores
-
     fig, ax = plt.subplots(figsize=(7, 4))
     any_normalised = False
     for row in rows:
         progress = json.loads((Path(row["folder"]) / "progress.json").read_text())
-        evaluated = sorted(progress.get("snapshots", []) + progress.get("evaluations", []), key=lambda e: e["steps"])
+        evaluated = _evaluated(progress)
         if not evaluated:
             continue
-        low, high = reference_scores(row["run"].rsplit("-seed", 1)[0].split("-")[0])
+        low, high = _run_reference_scores(row["run"])
         scale = (lambda v: v) if low is None else (lambda v, lo=low, hi=high: 100 * (v - lo) / (hi - lo))
         any_normalised |= low is not None
         steps = [e["steps"] for e in evaluated]
