@@ -21,6 +21,7 @@ medium-replay (D4RL used that run's replay buffer; ours is rollouts of the actor
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shlex
@@ -338,7 +339,58 @@ def _load_checkpoint(cls, path: Path, env, algo: str, **kwargs):
         raise SystemExit(f"experts: cannot load checkpoint {path}: {type(error).__name__}: {error}") from None
 
 
+LOCK_FILE = "train.lock"  # held (flock) by the process training a run; `status` reads it as "running"
+
+
+@contextlib.contextmanager
+def run_lock(workdir: Path, name: str):
+    """Hold the run's lock while training it: two processes appending to one run would each overwrite the
+    other's checkpoints. The OS drops the lock when its process dies, so a killed run leaves no stale lock."""
+    import fcntl
+
+    path = workdir / LOCK_FILE
+    with open(path, "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            raise SystemExit(f"experts: run {name} in {workdir} is already being trained ({holder}); "
+                             "wait for it, or stop it (SIGTERM checkpoints and exits)") from None
+        handle.truncate(0)
+        handle.write(f"pid {os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        handle.flush()
+        try:
+            yield
+        finally:
+            handle.truncate(0)
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def run_is_training(workdir: Path) -> bool:
+    """Whether a process holds the run's lock now (see `run_lock`)."""
+    import fcntl
+
+    path = workdir / LOCK_FILE
+    if not path.is_file():
+        return False
+    with open(path) as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(handle, fcntl.LOCK_UN)
+    return False
+
+
 def train(args) -> dict:
+    workdir = Path(args.workdir or cache_dir(args.cache_dir) / "experts" / f"{args.name}-seed{args.seed}")
+    workdir.mkdir(parents=True, exist_ok=True)
+    with run_lock(workdir, args.name):
+        return _train(args, workdir)
+
+
+def _train(args, workdir: Path) -> dict:
     import shutil
 
     import torch
@@ -346,8 +398,6 @@ def train(args) -> dict:
 
     torch.set_num_threads(args.threads)
     algo_class = _algorithm_class(args.algo)
-    workdir = Path(args.workdir or cache_dir(args.cache_dir) / "experts" / f"{args.name}-seed{args.seed}")
-    workdir.mkdir(parents=True, exist_ok=True)
     env = Monitor(make_env(args.env))
     progress_path = workdir / "progress.json"
     command = "python -m drwkv.experts " + shlex.join(sys.argv[1:] if args.argv is None else args.argv)
@@ -674,7 +724,15 @@ def run_status(name: str, path: Path, progress: dict) -> dict:
     if len(timeline) >= 2 and timeline[-1][1] > timeline[0][1]:
         rate = (timeline[-1][0] - timeline[0][0]) / (timeline[-1][1] - timeline[0][1])
     remaining = None if target is None or progress.get("stopped") else max(target - steps, 0)
-    return {"run": name, "algo": progress.get("algo", "sac"), "steps": steps, "target_steps": target,
+    if run_is_training(path):
+        state = "running"
+    elif progress.get("stopped"):
+        state = "stopped"  # by --stop-return / --stop-success
+    elif remaining == 0:
+        state = "done"
+    else:
+        state = "paused"  # interrupted, or on another machine: rerun its command to resume
+    return {"run": name, "state": state, "algo": progress.get("algo", "sac"), "steps": steps, "target_steps": target,
             "latest_eval_steps": None if latest is None else latest["steps"], "latest_sampled_return": latest_return,
             "latest_normalised": normalised(latest_return), "best_sampled_return": best,
             "best_normalised": normalised(best), "steps_per_second": rate,
@@ -750,11 +808,11 @@ def _print_status(rows: list[dict]) -> None:
     def fmt(value, spec=",.0f"):
         return "" if value is None else format(value, spec)
 
-    print("| run | algo | steps | target | latest eval (at step) | normalised | best | best normalised | "
-          "steps/s | ETA | fresh buffers | levels taken |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| run | state | algo | steps | target | latest eval (at step) | normalised | best | best normalised | "
+          "steps/s | ETA | fresh buffers | levels taken |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         eta = "" if r["eta_hours"] is None else ("done" if r["eta_hours"] == 0 else f"{r['eta_hours']:.1f} h")
-        print(f"| {r['run']} | {r['algo']} | {r['steps']:,} | {fmt(r['target_steps'])} | "
+        print(f"| {r['run']} | {r['state']} | {r['algo']} | {r['steps']:,} | {fmt(r['target_steps'])} | "
               f"{fmt(r['latest_sampled_return'], '.1f')} ({fmt(r['latest_eval_steps'])}) | "
               f"{fmt(r['latest_normalised'], '.1f')} | {fmt(r['best_sampled_return'], '.1f')} | "
               f"{fmt(r['best_normalised'], '.1f')} | {fmt(r['steps_per_second'], '.1f')} | {eta} | "

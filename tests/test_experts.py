@@ -183,8 +183,37 @@ def test_tqc_run_resumes_from_a_weights_only_checkpoint_and_shows_in_status(tmp_
     assert rows["loco-seed0"]["latest_eval_steps"] == 300 and rows["loco-seed0"]["eta_hours"] == 0
     experts.main(["status", "--plot", str(tmp_path / "curves.png")])
     row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| loco-seed0 |"))
-    assert row.startswith("| loco-seed0 | tqc | 300 | 300 |") and row.endswith("| 1 |  |")  # no levels taken
+    assert row.startswith("| loco-seed0 | done | tqc | 300 | 300 |") and row.endswith("| 1 |  |")  # no levels taken
     assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_run_being_trained_is_locked_against_a_second_process_and_shows_as_running(tmp_path, monkeypatch):
+    monkeypatch.setenv("DRWKV_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "policies"
+    common = ["--name", "busy", "--out-dir", str(out), "--learning-starts", "50", "--batch-size", "16",
+              "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "1"]
+    experts.main(["train", "Pendulum-v1", "--steps", "100", *common])
+    work = tmp_path / "cache" / "experts" / "busy-seed0"
+
+    def state() -> str:
+        return next(row["state"] for row in experts.status(policy_dir=out) if row["run"] == "busy-seed0")
+
+    assert state() == "done"
+    model = (work / "model.zip").read_bytes()
+    with experts.run_lock(work, "busy"):  # another process training this run (flock conflicts per open file)
+        assert experts.run_is_training(work)
+        assert state() == "running"
+        with pytest.raises(SystemExit, match=r"run busy in .* is already being trained \(pid \d+ since "):
+            experts.main(["train", "Pendulum-v1", "--steps", "200", *common])
+    assert (work / "model.zip").read_bytes() == model
+    assert not experts.run_is_training(work)
+    progress = json.loads((work / "progress.json").read_text())
+    progress["target_steps"] = 200  # a run interrupted before its target
+    (work / "progress.json").write_text(json.dumps(progress))
+    assert state() == "paused"
+    progress["stopped"] = {"steps": 100, "reason": "sampled return -100.0 >= -200"}
+    (work / "progress.json").write_text(json.dumps(progress))
+    assert state() == "stopped"
 
 
 def test_corrupt_or_other_algorithm_checkpoints_are_refused_and_left_alone(tmp_path):
