@@ -367,13 +367,33 @@ def test_locomotion_builds_are_cached_and_deterministic(tmp_path):
     parts = replay.metadata.extra["parts"]
     assert [p["policy"] for p in parts] == ["hopper-medium-snapshot-1", "hopper-medium-snapshot-3"]
     # Each actor stands for the training steps since the snapshot before it (100 and 200 of 300), as
-    # the replay buffer holds one transition per training step: it rolls out at least that share.
+    # the replay buffer holds one transition per training step: the actors up to each one roll out at
+    # least their cumulative share, and the whole-episode rounding does not add up across actors.
     assert [p["train_steps_represented"] for p in parts] == [100, 200]
-    assert parts[0]["transitions"] >= 100 and parts[1]["transitions"] >= 200
-    assert parts[1]["transitions"] < 200 + 1000 and parts[0]["transitions"] < 100 + 1000  # whole episodes
+    first, second = parts[0]["transitions"], parts[1]["transitions"]
+    assert 100 <= first < 100 + 1000 and 300 <= first + second < 300 + 1000  # whole episodes of <= 1,000
+    assert replay.num_transitions == first + second
     assert replay.partial_tail_steps == 0
     with pytest.raises(MissingPolicyError, match="'hopper-expert'"):
         build_locomotion("hopper", "medium-expert", steps=100, policy_dir=policies)
+
+
+def test_medium_replay_rounding_to_whole_episodes_does_not_add_up(tmp_path):
+    # Eight actors standing for 5 training steps each, with episodes longer than 5 steps: quotas taken one
+    # by one would give every actor a whole episode; cumulative quotas stop within one episode of the 40
+    # asked, and an actor whose share is already covered adds nothing.
+    names = [f"hopper-medium-snapshot-{k}" for k in range(1, 9)]
+    write_policy(tmp_path, "hopper-medium", random_actor(11, 3, seed=0),
+                 {"train_steps": 40, "snapshots": [{"steps": 5 * k, "policy": n} for k, n in enumerate(names, 1)]})
+    for k, name in enumerate(names, 1):
+        write_policy(tmp_path, name, random_actor(11, 3, seed=k), {})
+    replay = build_locomotion("hopper", "medium-replay", steps=40, policy_dir=tmp_path)
+    lengths = replay.episode_lengths
+    assert lengths.min() > 5  # so the test tells the two rules apart
+    assert 40 <= replay.num_transitions < 40 + lengths.max()
+    parts = replay.metadata.extra["parts"]
+    assert [p["policy"] for p in parts] == names and sum(p["transitions"] for p in parts) == replay.num_transitions
+    assert parts[0]["transitions"] > 0 and any(p["transitions"] == 0 for p in parts)
 
 
 def test_locomotion_sizes_default_to_d4rl_and_size_builds_a_smaller_one(tmp_path, capsys, monkeypatch):

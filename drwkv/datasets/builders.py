@@ -157,11 +157,24 @@ def build_locomotion(env: str, level: str, steps: int, seed: int = 0, policy_dir
     if level == "medium-replay":
         schedule = medium_replay_schedule(env, policy_dir)
         total = sum(weight for _, weight in schedule)
-        parts = [_locomotion_part(env, load_policy(n, policy_dir, name), max(1, steps * weight // total), seed,
-                                  batch, progress) for n, weight in schedule]
-        extra = {"parts": [{"policy": p.metadata.name, "train_steps_represented": weight,
-                            "transitions": p.num_transitions, "return_mean": float(p.episode_returns.mean())}
-                           for p, (_, weight) in zip(parts, schedule)], "seed": seed}
+        parts, records, represented, rolled_out = [], [], 0, 0
+        for policy_name, weight in schedule:
+            # Each actor rolls out its cumulative share of `steps` minus what the actors before it already
+            # gave. Quotas taken one by one would each round up to whole episodes, and those overshoots add
+            # up (16 HalfCheetah actors of 1,000-step episodes made 212k of a 202k target); this way the
+            # total overshoots by less than one episode. An actor whose share the episodes before it already
+            # cover (a share shorter than an episode) adds none.
+            represented += weight
+            quota = steps * represented // total - rolled_out
+            record = {"policy": policy_name, "train_steps_represented": weight, "transitions": 0}
+            if quota > 0:
+                part = _locomotion_part(env, load_policy(policy_name, policy_dir, name), quota, seed, batch,
+                                        progress)
+                parts.append(part)
+                rolled_out += part.num_transitions
+                record.update(transitions=part.num_transitions, return_mean=float(part.episode_returns.mean()))
+            records.append(record)
+        extra = {"parts": records, "seed": seed}
     else:
         medium = load_policy(f"{env}-medium", policy_dir, name)
         expert = load_policy(f"{env}-expert", policy_dir, name)

@@ -15,8 +15,9 @@ from drwkv.datasets.cache import cache_dir
 from drwkv.datasets.d4rl import read_d4rl, write_d4rl
 from drwkv.datasets.trajectories import TrajectoryDataset
 
-# Part of every cached file name: bump when a builder's output (arrays or metadata) changes.
-BUILD_VERSION = 3
+# Part of every cached file name: bump a kind's version when its builder's output (arrays or metadata)
+# changes, so caches rebuild only what changed. medium-replay 4: cumulative quotas per actor.
+BUILD_VERSIONS = {"dclaw": 3, "medium": 3, "medium-expert": 3, "medium-replay": 4}
 DEFAULT_DCLAW_EPISODES = 100
 PAPER_DCLAW_EPISODES = 10_000
 # D4RL v2's sizes, the default: medium 1M transitions, medium-expert 2M, and medium-replay the number of
@@ -41,7 +42,7 @@ def _cached(path: Path, build, force: bool, progress: bool) -> TrajectoryDataset
 
 def dclaw_dataset_path(valve: int, episodes: int, seed: int, cache: Path, policy_dir: Path | None = None) -> Path:
     fingerprint = load_policy(f"dclaw-T{valve}", policy_dir, f"the dclaw-T{valve}-expert dataset").fingerprint
-    name = f"dclaw-T{valve}-expert-{episodes}ep-seed{seed}-{fingerprint[:12]}-b{BUILD_VERSION}.hdf5"
+    name = f"dclaw-T{valve}-expert-{episodes}ep-seed{seed}-{fingerprint[:12]}-b{BUILD_VERSIONS['dclaw']}.hdf5"
     return cache / "datasets" / name
 
 
@@ -76,7 +77,7 @@ def locomotion_dataset(env: str, level: str, steps: int | None = None, seed: int
     # Every policy the build uses goes into the key (medium-replay uses many snapshots).
     fingerprint = hashlib.sha256("".join(load_policy(n, policy_dir, f"{env}-{level}").fingerprint
                                          for n in names).encode()).hexdigest()[:12]
-    name = f"{env}-{level}-{steps}steps-seed{seed}-{fingerprint}-b{BUILD_VERSION}.hdf5"
+    name = f"{env}-{level}-{steps}steps-seed{seed}-{fingerprint}-b{BUILD_VERSIONS[level]}.hdf5"
     path = cache_dir(cache) / "datasets" / name
     return _cached(path, lambda: build_locomotion(env, level, steps, seed, policy_dir, batch=batch,
                                                   progress=progress), force, progress)
