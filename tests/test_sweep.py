@@ -230,13 +230,17 @@ class TestCluster:
         assert len(nodes) == 2  # the trials ran on both nodes
 
     def test_a_killed_sweep_resumes_and_retrains_nothing_finished(self, cluster, dataset_file, tmp_path):
+        # The long trials must outlast the stop: one may start while a short one still runs, and the stop
+        # takes a scheduler poll and a cancel to reach it. At 150 updates a fast CI machine finished one
+        # before the stop arrived; on a 2-core EPYC they now stop at update 6-32, so 600 leaves a wide margin.
+        LONG = 600
         out = tmp_path / "sweep"
         argv = ["train", "--out", str(out), "--address", cluster.address, "--quiet",
-                *tiny(dataset_file, updates=[4, 150], seed=[0, 1], checkpoint_every=2)]
+                *tiny(dataset_file, updates=[4, LONG], seed=[0, 1], checkpoint_every=2)]
         driver = subprocess.Popen([sys.executable, "-m", "drwkv.sweep", *argv], stdout=subprocess.PIPE,
                                   stderr=subprocess.STDOUT, text=True)
         short = [out / "updates=4" / f"seed={s}" for s in (0, 1)]
-        long = [out / "updates=150" / f"seed={s}" for s in (0, 1)]
+        long = [out / f"updates={LONG}" / f"seed={s}" for s in (0, 1)]
         deadline = time.monotonic() + 60
         while not (all((d / "summary.json").exists() for d in short)
                    and any((d / "checkpoint.pt").exists() for d in long)):
@@ -256,4 +260,4 @@ class TestCluster:
         resumed = [d for d in long if "resuming" in (d / "trial.log").read_text()]
         assert resumed, "no interrupted trial continued from its checkpoint"
         for d in resumed:
-            assert json.loads((d / "summary.json").read_text())["updates"] == 150
+            assert json.loads((d / "summary.json").read_text())["updates"] == LONG

@@ -18,6 +18,7 @@ from drwkv.sweep.spec import Trial
 from drwkv.sweep.trials import error_line, run_trial
 
 STOP_GRACE_S = 5.0  # how long cancelled trials get to end before their workers are killed
+POLL_S = 0.25  # how often the scheduling loop wakes to look for a stop request and free capacity
 
 
 @dataclass
@@ -103,7 +104,7 @@ def run_trials(command: Command, trials: list[Trial], *, address: str | None = N
                     outcomes[trial.name].attempts += 1
                     running[task.options(name=trial.name).remote(command.name, trial.config, threads)] = trial
                 show()
-                finished, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
+                finished, _ = ray.wait(list(running), num_returns=1, timeout=POLL_S)
                 for ref in finished:
                     trial = running.pop(ref)
                     outcome = outcomes[trial.name]
