@@ -231,8 +231,8 @@ class TestCluster:
 
     def test_a_killed_sweep_resumes_and_retrains_nothing_finished(self, cluster, dataset_file, tmp_path):
         # The long trials must outlast the stop: one may start while a short one still runs, and the stop
-        # takes a scheduler poll and a cancel to reach it. At 150 updates a fast CI machine finished one
-        # before the stop arrived; on a 2-core EPYC they now stop at update 6-32, so 600 leaves a wide margin.
+        # takes a scheduler poll and a cancel to reach it. At 150 updates one finished before the stop
+        # arrived on a CI run; on a 2-core EPYC they stop at update 3-90 of 600, a wide margin.
         LONG = 600
         out = tmp_path / "sweep"
         argv = ["train", "--out", str(out), "--address", cluster.address, "--quiet",
