@@ -36,7 +36,7 @@ from drwkv.training.ewc import EWC
 from drwkv.training.interrupts import Interrupted, pending, stop_on_signals
 from drwkv.training.lifelong_metrics import j_lrl, transfer_metrics
 from drwkv.training.replay import POLICIES, ReplayBuffer
-from drwkv.training.run_dir import check_resumable, write_json
+from drwkv.training.run_dir import check_resumable, config_defaults, write_json
 from drwkv.training.segments import Batch
 from drwkv.training.trainer import CHECKPOINT_NAME
 
@@ -90,6 +90,10 @@ class LifelongConfig:
     target_return: float | None = None  # the return every task is conditioned on; None: each dataset's best
     eval_seed: int = 1_000_000
     dclaw_eval_noise: float = DCLAW_EVAL_NOISE  # radians of finger reset noise at evaluation (0: the exact task)
+    # The published code's score beside ours after every task: one deterministic episode per task (no
+    # reset noise), acting by the window re-run, conditioned on the same targets (results.json's
+    # published_return_matrix and published_mean_return_all_tasks).
+    published_score: bool = True
     seed: int = 0
     out: str | None = None
     num_threads: int = 0
@@ -128,11 +132,15 @@ class LifelongConfig:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
+    @property
+    def method(self) -> str:
+        """The strategy with its replay policy, e.g. ``replay-per-task-fifo`` or ``finetune``."""
+        return f"replay-{self.replay_policy}" if self.strategy == "replay" else self.strategy
+
     def run_dir(self) -> Path:
         if self.out:
             return Path(self.out)
-        method = f"replay-{self.replay_policy}" if self.strategy == "replay" else self.strategy
-        return Path("runs") / "lifelong" / f"{self.kind}-{method}" / f"seed{self.seed}"
+        return Path("runs") / "lifelong" / f"{self.kind}-{self.method}" / f"seed{self.seed}"
 
     def dataset_names(self) -> tuple[str, ...]:
         return self.datasets or tuple(f"dclaw-T{t}-expert" for t in self.tasks)
@@ -175,6 +183,7 @@ class LifelongRun:
         n = len(c.tasks)
         self.returns = np.full((n, n), np.nan)
         self.success = np.full((n, n), np.nan)
+        self.published_returns = np.full((n, n), np.nan)
         self.stages_done = 0
         self.eval_seconds = 0.0  # summed over every session of the run, like the trainer's elapsed_s
 
@@ -194,7 +203,12 @@ class LifelongRun:
             sizes = np.array([s.num_steps for s in self.samplers], float)
             counts = rng.multinomial(c.batch_size, sizes / sizes.sum())
             return Batch.cat([self.samplers[t].sample(int(k), rng) for t, k in enumerate(counts) if k])
-        n_replay = int(round(c.batch_size * c.replay_fraction)) if c.strategy == "replay" and len(self.buffer) else 0
+        # The fresh segments are offered to the buffer before the replayed ones are drawn. A buffer filled by
+        # every update (per-task-fifo, reservoir) therefore replays from the very first update, as the
+        # published code does: its first batch is 64 fresh segments plus 32 drawn from a FIFO that holds
+        # just those 64. The paper's fifo is filled only when a task ends, so task 1 trains on fresh data.
+        replays = c.strategy == "replay" and (len(self.buffer) > 0 or self.buffer.fills_every_update)
+        n_replay = int(round(c.batch_size * c.replay_fraction)) if replays else 0
         episodes, offsets = self.samplers[stage].draw(c.batch_size - n_replay, rng)
         fresh = self.samplers[stage].segments(episodes, offsets)
         if c.strategy == "replay":
@@ -214,6 +228,12 @@ class LifelongRun:
             if result.successes is None:
                 raise ValueError(f"environment {self.env_ids[j]} reports no success; lifelong scores need it")
             self.success[stage, j] = result.success_rate
+            if c.published_score:
+                published = evaluate(self.trainer.model, self.env_ids[j], self.normalizers[j], c.reward_scale,
+                                     self.targets[j], 1, c.eval_seed,
+                                     eval_env_kwargs(self.env_ids[j], 0.0, self.datasets[j].metadata.env_make_kwargs()),
+                                     "window")
+                self.published_returns[stage, j] = published.return_mean
         self.eval_seconds += time.perf_counter() - started
 
     # --- checkpoints and results ---------------------------------------------------------------------
@@ -221,15 +241,19 @@ class LifelongRun:
         # Tensors and plain data only: the checkpoint is loaded with weights_only=True.
         extra = {"stages_done": self.stages_done, "returns": torch.from_numpy(self.returns),
                  "success": torch.from_numpy(self.success), "buffer": self.buffer.state_dict(),
+                 "published_returns": torch.from_numpy(self.published_returns),
                  "ewc": self.ewc.state_dict() if self.ewc else None, "eval_seconds": self.eval_seconds,
                  "config": json.dumps(asdict(self.config))}
         self.trainer.save_checkpoint(out / CHECKPOINT_NAME, extra=extra)
 
     def load(self, out: Path) -> None:
         extra = self.trainer.load_checkpoint(out / CHECKPOINT_NAME)
-        check_resumable(out, json.loads(extra["config"]), asdict(self.config), "lifelong run")
+        check_resumable(out, json.loads(extra["config"]), asdict(self.config), "lifelong run",
+                        config_defaults(LifelongConfig))
         self.stages_done = int(extra["stages_done"])
         self.returns, self.success = extra["returns"].numpy().copy(), extra["success"].numpy().copy()
+        if "published_returns" in extra:
+            self.published_returns = extra["published_returns"].numpy().copy()
         self.eval_seconds = float(extra.get("eval_seconds", 0.0))
         self.buffer.load_state_dict(extra["buffer"])
         if self.ewc and extra["ewc"]:
@@ -251,6 +275,10 @@ class LifelongRun:
             "mean_success_all_tasks": [float(row.mean()) for row in success],
             # the published lifelong score: the mean raw return over every task, learned or not
             "mean_return_all_tasks": [float(row.mean()) for row in returns],
+            # the published code's own evaluation of it: one deterministic window-mode episode per task
+            "published_return_matrix": self.published_returns[:done].tolist() if self.config.published_score else None,
+            "published_mean_return_all_tasks": ([float(row.mean()) for row in self.published_returns[:done]]
+                                                if self.config.published_score else None),
             "transfer": transfer_metrics(success[:, :done]) if done else None,
             "train_time_s": round(self.trainer.state.elapsed_s, 2),
             "eval_time_s": round(self.eval_seconds, 2),
@@ -344,7 +372,7 @@ def finished_results(config: LifelongConfig) -> dict | None:
     if not ((out / CHECKPOINT_NAME).exists() and results_path.exists()):
         return None
     results = json.loads(results_path.read_text())
-    check_resumable(out, results["config"], asdict(config), "lifelong run")
+    check_resumable(out, results["config"], asdict(config), "lifelong run", config_defaults(LifelongConfig))
     return results if results["stages_done"] == len(config.tasks) else None
 
 

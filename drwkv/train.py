@@ -23,7 +23,7 @@ from drwkv.training.assembly import assemble_run
 from drwkv.training.config import CORL_TARGET_RETURNS, TrainConfig, config_from_args
 from drwkv.training.evaluation import EvalResult, eval_env_kwargs, evaluate, resolve_eval_mode
 from drwkv.training.interrupts import Interrupted
-from drwkv.training.run_dir import CsvLog, check_resumable, finite_or_none, plot_curves, write_json
+from drwkv.training.run_dir import CsvLog, check_resumable, config_defaults, finite_or_none, plot_curves, write_json
 from drwkv.training.segments import StateNormalizer
 from drwkv.training.trainer import CHECKPOINT_NAME, Trainer
 
@@ -75,7 +75,7 @@ def finished_summary(out: Path, config: TrainConfig) -> dict | None:
     if not ((out / CHECKPOINT_NAME).exists() and saved_path.exists()):
         return None
     saved = json.loads(saved_path.read_text())
-    check_resumable(out, {**saved, "updates": config.updates}, config.to_dict())
+    check_resumable(out, {**saved, "updates": config.updates}, config.to_dict(), defaults=config_defaults(TrainConfig))
     if not summary_path.exists():
         return None  # started, not finished: resume it
     summary = json.loads(summary_path.read_text())

@@ -117,9 +117,28 @@ def test_replay_run_writes_results(task_files, tmp_path):
 def test_replay_batches_mix_in_earlier_tasks(task_files, tmp_path):
     run = LifelongRun(tiny(task_files, tmp_path / "x", replay_policy="per-task-fifo", replay_fraction=0.5))
     run.next_batch(0)
-    assert len(run.buffer) == 6
+    assert len(run.buffer) == 3
     batch = run.next_batch(1)  # 3 fresh from task 1, 3 // 2 replayed from each task seen (0 and 1)
     assert batch.states.shape[0] == 5 and run.buffer.tasks() == [0, 1]
+
+
+def test_the_first_per_task_fifo_update_replays_the_segments_it_just_drew(task_files, tmp_path):
+    # The published code: 64 fresh segments enter the task's FIFO, then 32 are drawn from it, so the very
+    # first batch is 96 rows, a third of them repeats of the fresh two thirds.
+    run = LifelongRun(tiny(task_files, tmp_path / "x", replay_policy="per-task-fifo", batch_size=9))
+    drawn = []
+    original = run.samplers[0].segments
+    run.samplers[0].segments = lambda episodes, offsets: (drawn.append(list(zip(episodes, offsets))),
+                                                           original(episodes, offsets))[1]
+    batch = run.next_batch(0)
+    fresh, replayed = drawn
+    assert batch.states.shape[0] == 9 and len(fresh) == 6 and len(replayed) == 3
+    assert set(replayed) <= set(fresh)
+
+
+def test_the_papers_fifo_trains_the_first_task_on_fresh_segments_only(task_files, tmp_path):
+    run = LifelongRun(tiny(task_files, tmp_path / "x", replay_policy="fifo", batch_size=9))
+    assert run.next_batch(0).states.shape[0] == 9 and len(run.buffer) == 0
 
 
 @pytest.mark.parametrize("strategy", ["finetune", "multitask", "ewc"])

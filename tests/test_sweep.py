@@ -55,7 +55,8 @@ def read_rows(out: Path) -> list[dict]:
 def test_grid_is_the_product_of_the_flags(dataset_file, tmp_path):
     trials = trials_of(["train", "--out", str(tmp_path), *tiny(dataset_file, kind=["dt", "drwkv6"],
                                                                 seed=[0, 1, 2])], tmp_path, cpus=2)
-    assert [t.name for t in trials] == [f"kind={k}/seed={s}" for k in ("dt", "drwkv6") for s in (0, 1, 2)]
+    # seed-major: every cell's first seed before any cell's second, so a grid stopped part-way covers every cell
+    assert [t.name for t in trials] == [f"kind={k}/seed={s}" for s in (0, 1, 2) for k in ("dt", "drwkv6")]
     first = trials[0].config
     assert (first.kind, first.seed, first.updates, first.embed_dim) == ("dt", 0, 12, 16)
     assert first.out == str(tmp_path / "kind=dt" / "seed=0")
@@ -108,7 +109,7 @@ def test_spec_files_and_recipes(dataset_file, tmp_path, capsys):
     # The published recipes expand to the grids they describe.
     sizes = {name: len(expand(load_spec(name, _command_of(name)), _command_of(name), tmp_path, 1))
              for name in recipe_names()}
-    assert sizes == {"dclaw-throughput": 16, "lifelong": 11, "locomotion": 36}
+    assert sizes == {"dclaw-throughput": 16, "lifelong": 42, "locomotion": 36}
 
 
 def _command_of(recipe: str):
@@ -139,15 +140,16 @@ def test_finished_trials_are_not_run_again_and_summaries_average_the_seeds(datas
     out = tmp_path / "sweep"
     argv = ["train", "--out", str(out), *tiny(dataset_file, kind=["dt", "drwkv6"], seed=[0, 1]), "--quiet"]
     trials = trials_of(argv, out)
-    for trial, score in zip(trials, [1.0, 3.0, 5.0, 5.0]):
-        _fake_finished(trial, score)
+    scores = {"kind=dt/seed=0": 1.0, "kind=dt/seed=1": 3.0, "kind=drwkv6/seed=0": 5.0, "kind=drwkv6/seed=1": 5.0}
+    for trial in trials:
+        _fake_finished(trial, scores[trial.name])
     stamps = {t.name: (t.run_dir / "summary.json").stat().st_mtime_ns for t in trials}
     assert main(argv) == 0  # nothing to train: Ray is not even started
     assert {t.name: (t.run_dir / "summary.json").stat().st_mtime_ns for t in trials} == stamps
     assert not any((t.run_dir / "checkpoint.pt").exists() for t in trials)
     rows = read_rows(out)
     assert [(r["kind"], r["seed"], r["status"], r["normalized_score"]) for r in rows] == [
-        ("dt", "0", "done", "1.0"), ("dt", "1", "done", "3.0"), ("drwkv6", "0", "done", "5.0"),
+        ("dt", "0", "done", "1.0"), ("drwkv6", "0", "done", "5.0"), ("dt", "1", "done", "3.0"),
         ("drwkv6", "1", "done", "5.0")]
     summary = (out / "summary.md").read_text()
     assert "| dt | 2 | 2.0 ± 1.0 | 0.50 ± 0.00 | 20.0 ± 10.0 | 1 ± 0 |" in summary
@@ -261,3 +263,69 @@ class TestCluster:
         assert resumed, "no interrupted trial continued from its checkpoint"
         for d in resumed:
             assert json.loads((d / "summary.json").read_text())["updates"] == LONG
+
+
+def test_a_fresh_machine_reruns_no_committed_lifelong_trial(tmp_path, capsys):
+    # What a clone holds of a finished lifelong grid: each trial's results.json (committed), and no checkpoint,
+    # buffer or dataset cache. The sweep must count them done without building a dataset or starting Ray.
+    out = tmp_path / "grid"
+    argv = ["lifelong", "--out", str(out), "--kind", "dt", "drwkv6", "--seed", "0", "1", "--tasks", "0,1",
+            "--cache-dir", str(tmp_path / "empty-cache"), "--quiet"]
+    command = get_command("lifelong")
+    trials = trials_of(argv, out)
+    for trial in trials:
+        trial.run_dir.mkdir(parents=True)
+        (trial.run_dir / "results.json").write_text(json.dumps({
+            "task_order": [0, 1], "stages_done": 2, "score_matrix": [[1.0, 2.0], [3.0, 4.0]],
+            "mean_success_all_tasks": [0.5, 0.75], "j_lrl": [1.0, 0.75], "train_time_s": 60.0, "eval_time_s": 6.0,
+            "transfer": {"fwt": 0.9, "nbt": 0.1, "auc": 0.8}, "published_mean_return_all_tasks": [10.0, 12.0]}))
+    assert all(command.finished(t.run_dir) for t in trials)
+    assert main(argv) == 0
+    assert not (tmp_path / "empty-cache").exists()  # nothing was built
+    rows = read_rows(out)
+    assert [r["status"] for r in rows] == ["done"] * 4
+    assert {r["published_return"] for r in rows} == {"12.0"} and {r["j_lrl"] for r in rows} == {"0.75"}
+    assert "State: 4 done." in (out / "summary.md").read_text()
+
+
+def test_the_summary_states_each_trials_state_and_the_grids_eta():
+    from drwkv.sweep.report import progress_line
+
+    rows = [{"status": "done", "wall_time_s": 600.0}, {"status": "done", "wall_time_s": 1200.0},
+            {"status": "running", "wall_time_s": None}, {"status": "pending", "wall_time_s": None},
+            {"status": "pending", "wall_time_s": None}]
+    line = progress_line(rows, capacity=2)
+    # 2.5 trials left at 15 min each, two at a time: 18.75 min
+    assert line.startswith("State: 2 done, 1 running, 2 pending.") and "about 0.3 h at 2 trial(s)" in line
+
+
+def test_a_sweep_written_before_a_setting_existed_still_resumes(dataset_file, tmp_path, capsys):
+    out = tmp_path / "sweep"
+    trials = trials_of(["train", "--out", str(out), *tiny(dataset_file, seed=[0, 1])], out)
+    current = identity(TRAIN, trials)
+    older = json.loads(json.dumps(current))
+    for settings in older["trials"].values():
+        del settings["eval_at"]  # as if written by a version without this field (its default: ())
+    (out).mkdir(parents=True)
+    (out / "sweep.json").write_text(json.dumps(older))
+    from drwkv.training.run_dir import config_defaults
+
+    check_same_sweep(out, current, config_defaults(TRAIN.config_cls))  # accepted
+    changed = trials_of(["train", "--out", str(out), *tiny(dataset_file, seed=[0, 1], eval_at=[5])], out)
+    with pytest.raises(ValueError, match="eval_at"):
+        check_same_sweep(out, identity(TRAIN, changed), config_defaults(TRAIN.config_cls))
+
+
+def test_a_sweep_run_from_another_commit_says_so_and_goes_on(dataset_file, tmp_path, capsys):
+    out = tmp_path / "sweep"
+    argv = ["train", "--out", str(out), *tiny(dataset_file, seed=[0]), "--quiet"]
+    for trial in trials_of(argv, out):
+        _fake_finished(trial, 1.0)
+    assert main(argv) == 0
+    saved = json.loads((out / "sweep.json").read_text())
+    saved["commit"] = "0123456789abcdef"
+    (out / "sweep.json").write_text(json.dumps(saved))
+    capsys.readouterr()
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "was started from commit 0123456789" in err  # the tests run from a git checkout

@@ -9,9 +9,10 @@ import time
 import typing
 from pathlib import Path
 
+from drwkv.training.run_dir import config_defaults
 from drwkv.sweep.commands import COMMAND_NAMES, Command, build_datasets, get_command
 from drwkv.sweep.spec import (SWEEP_OWNED, SweepSpec, check_same_sweep, expand, field_hints, identity,
-                              load_spec, recipe_names, write_identity)
+                              load_spec, read_commit, recipe_names, source_commit, write_identity)
 
 # Measured on the 16-trial D'Claw throughput grid (drwkv/configs/dclaw-throughput.json): see the docs.
 DEFAULT_CPUS_PER_TRIAL = 1
@@ -103,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--out {out} is a file, not a directory")
         trials = expand(spec, command, out, args.cpus_per_trial)
         current = identity(command, trials)
-        check_same_sweep(out, current)
+        check_same_sweep(out, current, config_defaults(command.config_cls))
     except ValueError as error:
         print(f"drwkv.sweep: error: {error}", file=sys.stderr)
         return 2
@@ -116,19 +117,29 @@ def main(argv: list[str] | None = None) -> int:
         outcomes = {t.name: Outcome("done" if command.finished(t.run_dir) else "pending") for t in trials}
         stopped_by = None
     else:
-        write_identity(out, current, spec)
+        previous = read_commit(out)
+        commit = source_commit()
+        if previous and commit and previous != commit:
+            print(f"sweep {command.name}: {out} was started from commit {previous[:10]}; this session runs "
+                  f"{commit[:10]} (finished trials are kept, unfinished ones resume on this code)", file=sys.stderr)
+        write_identity(out, current, spec, commit)
         sizes = ", ".join(f"{name} x {len({repr(t.swept.get(name)) for t in trials})}" for name in axes)
         print(f"sweep {command.name}: {len(trials)} trials ({sizes or 'one trial'}) in {out}, "
               f"{args.cpus_per_trial} CPU(s) per trial", file=sys.stderr)
         from drwkv.sweep.schedule import run_trials
 
         unfinished = [t for t in trials if not command.finished(t.run_dir)]
+        def write_report(outcomes, capacity: int) -> None:
+            rows = report.result_rows(command, trials, outcomes)
+            report.write_results_csv(out / "results.csv", rows)
+            report.write_summary(out, command, axes, rows, spec.description, capacity=capacity)
+
         try:
             build_datasets(command, [t.config for t in unfinished])
             started = time.perf_counter()
             outcomes, stopped_by = run_trials(command, trials, address=args.address, num_cpus=args.num_cpus,
                                               cpus_per_trial=args.cpus_per_trial, retries=args.retries,
-                                              progress=not args.quiet)
+                                              progress=not args.quiet, on_change=write_report)
         except (ValueError, FileNotFoundError) as error:
             print(f"drwkv.sweep: error: {error}", file=sys.stderr)
             return 2

@@ -82,6 +82,8 @@ def _lifelong_metrics(run_dir: Path) -> dict[str, Any]:
         "fwt": transfer.get("fwt"),
         "nbt": transfer.get("nbt"),
         "auc": transfer.get("auc"),
+        # the published code's score: one deterministic window-mode episode per task, mean raw return
+        "published_return": (results.get("published_mean_return_all_tasks") or [None])[-1],
     }
 
 
@@ -112,7 +114,7 @@ def get_command(name: str) -> Command:
         return Command("lifelong", LifelongConfig, LIFELONG_PRESETS, _run_lifelong,
                        lambda run_dir: _lifelong_results(run_dir) is not None, _lifelong_metrics,
                        lambda config: list(config.dataset_names()),
-                       extra_metrics=("j_lrl", "fwt", "nbt", "auc"))
+                       extra_metrics=("j_lrl", "fwt", "nbt", "auc", "published_return"))
     raise ValueError(f"unknown sweep command {name!r}; choose train or lifelong")
 
 

@@ -77,8 +77,22 @@ def headline(columns: tuple[str, ...], table: list[dict[str, Any]]) -> str | Non
     return None
 
 
+def progress_line(rows: list[dict[str, Any]], capacity: int | None) -> str:
+    """Each state's count, and the ETA of the unfinished trials from the finished ones' mean wall time."""
+    counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "running", "pending", "interrupted", "failed")}
+    line = "State: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n) + "."
+    times = [float(r["wall_time_s"]) for r in rows if r["status"] == "done" and _number(r.get("wall_time_s"))]
+    left = counts["running"] * 0.5 + counts["pending"] + counts["interrupted"]
+    if times and left and capacity:
+        mean = float(np.mean(times))
+        eta_h = left * mean / capacity / 3600
+        line += (f" ETA of the rest: about {eta_h:.1f} h at {capacity} trial(s) at a time (finished trials took "
+                 f"{mean / 60:.0f} min on average; running ones counted as half done).")
+    return line
+
+
 def write_summary(out: Path, command: Command, axes: list[str], rows: list[dict[str, Any]],
-                  description: str = "") -> None:
+                  description: str = "", capacity: int | None = None) -> None:
     table = cells(rows, axes, command.columns)
     shown = [c for c in command.columns if any(cell["values"][c] for cell in table)]
     keys = [a for a in axes if a != AVERAGED]
@@ -86,7 +100,9 @@ def write_summary(out: Path, command: Command, axes: list[str], rows: list[dict[
     averaged = AVERAGED in axes
     lines.append(f"{len(rows)} trials, {sum(r['status'] == 'done' for r in rows)} done"
                  + (f"; mean ± std (population) over the {AVERAGED}s of each cell, n = {AVERAGED}s done." if averaged
-                    else "; n = trials done.") + " Per-trial figures: results.csv.")
+                    else "; n = trials done.") + " Per-trial figures and states: results.csv.")
+    lines.append("")
+    lines.append(progress_line(rows, capacity))
     lines.append("")
     lines.append("| " + " | ".join(keys + ["n"] + shown) + " |")
     lines.append("|" + "---|" * (len(keys) + 1 + len(shown)))

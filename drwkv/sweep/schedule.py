@@ -9,7 +9,7 @@ import collections
 import signal
 import sys
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 from tqdm import tqdm
 
@@ -23,7 +23,7 @@ POLL_S = 0.25  # how often the scheduling loop wakes to look for a stop request 
 
 @dataclass
 class Outcome:
-    status: str  # done | failed | interrupted | pending
+    status: str  # done | running | failed | interrupted | pending
     error: str = ""
     attempts: int = 0  # attempts made by this session
 
@@ -72,8 +72,13 @@ def _capacity(cpus_per_trial: float) -> int:
 
 
 def run_trials(command: Command, trials: list[Trial], *, address: str | None = None, num_cpus: int | None = None,
-               cpus_per_trial: float = 1, retries: int = 1, progress: bool = True) -> tuple[dict[str, Outcome], int | None]:
-    """Runs every unfinished trial; returns each trial's outcome and the signal that stopped the sweep, if any."""
+               cpus_per_trial: float = 1, retries: int = 1, progress: bool = True,
+               on_change: Callable[[dict[str, Outcome], int], None] | None = None
+               ) -> tuple[dict[str, Outcome], int | None]:
+    """Runs every unfinished trial; returns each trial's outcome and the signal that stopped the sweep, if any.
+
+    ``on_change(outcomes, capacity)`` is called whenever a trial starts or ends (the sweep rewrites its
+    summary there, so the grid's state can be read, and committed, while it runs)."""
     outcomes = {t.name: Outcome("done" if command.finished(t.run_dir) else "pending") for t in trials}
     todo = collections.deque(t for t in trials if outcomes[t.name].status == "pending")
     if not todo:
@@ -93,17 +98,26 @@ def run_trials(command: Command, trials: list[Trial], *, address: str | None = N
     def show() -> None:
         statuses = collections.Counter(o.status for o in outcomes.values())
         bar.set_postfix(done=statuses["done"], running=len(running), failed=statuses["failed"],
-                        pending=statuses["pending"] - len(running), refresh=True)
+                        pending=statuses["pending"], refresh=True)
+
+    def changed(capacity: int) -> None:
+        if on_change is not None:
+            on_change(outcomes, capacity)
 
     with _StopRequest() as stop:
         try:
             while (todo or running) and stop.signal is None:
                 capacity = _capacity(cpus_per_trial)
+                started = False
                 while todo and len(running) < capacity:
                     trial = todo.popleft()
                     outcomes[trial.name].attempts += 1
+                    outcomes[trial.name].status = "running"
                     running[task.options(name=trial.name).remote(command.name, trial.config, threads)] = trial
+                    started = True
                 show()
+                if started:
+                    changed(capacity)
                 finished, _ = ray.wait(list(running), num_returns=1, timeout=POLL_S)
                 for ref in finished:
                     trial = running.pop(ref)
@@ -112,9 +126,11 @@ def run_trials(command: Command, trials: list[Trial], *, address: str | None = N
                         ray.get(ref)
                     except Exception as error:  # the trial's own error (RayTaskError) or a lost worker
                         if stop.signal is not None:
+                            outcome.status = "interrupted"
                             continue
                         outcome.error = error_line(error)
                         if outcome.attempts <= retries:
+                            outcome.status = "pending"
                             todo.append(trial)  # resumes from its checkpoint
                             continue
                         outcome.status = "failed"
@@ -123,6 +139,7 @@ def run_trials(command: Command, trials: list[Trial], *, address: str | None = N
                     else:
                         outcome.status, outcome.error = "done", ""
                         bar.update(1)
+                    changed(capacity)
             if stop.signal is not None and running:
                 bar.write(f"stopping: cancelling {len(running)} running trial(s); they resume from their "
                           "checkpoints when the sweep is run again", file=sys.stderr)
@@ -133,6 +150,9 @@ def run_trials(command: Command, trials: list[Trial], *, address: str | None = N
                     ray.cancel(ref, force=True)  # the worker is killed; its trial resumes from its checkpoint
                 for trial in running.values():
                     outcomes[trial.name].status = "interrupted"
+            for outcome in outcomes.values():  # a Ray error on the way out leaves none marked running
+                if outcome.status == "running":
+                    outcome.status = "interrupted"
         finally:
             show()
             bar.close()

@@ -215,7 +215,10 @@ def expand(spec: SweepSpec, command: Command, out: Path, threads: int) -> list[T
             label = ", ".join(f"{flag(k)} {v!r}" for k, v in swept.items()) or "the trial"
             config = _make_config(command, values, label)
             try:
-                name = template.format(**{k: value_text(v) for k, v in dataclasses.asdict(config).items()})
+                names = dataclasses.asdict(config)
+                if hasattr(config, "method"):  # a derived label (LifelongConfig: strategy and replay policy)
+                    names["method"] = config.method
+                name = template.format(**{k: value_text(v) for k, v in names.items()})
             except (KeyError, IndexError, ValueError) as error:
                 raise ValueError(f"run_dir template {template!r}: {error!r} is not a setting") from None
             if name in by_dir:
@@ -231,6 +234,11 @@ def expand(spec: SweepSpec, command: Command, out: Path, threads: int) -> list[T
                 config.tensorboard = False
             _check_datasets(command, swept, config)
             trials.append(Trial(name, swept, config))
+    # Seed-major order: every cell's first seed runs before any cell's second, so a grid stopped part-way
+    # has a figure for every cell (sorted() is stable, so the cells keep their order within a seed).
+    if "seed" in axes:
+        trials = sorted(trials, key=lambda t: json.dumps(t.swept.get("seed")) if "seed" not in spec.grid
+                        else spec.grid["seed"].index(t.swept["seed"]))
     return trials
 
 
@@ -243,8 +251,8 @@ def identity(command: Command, trials: list[Trial]) -> dict[str, Any]:
     return {"command": command.name, "trials": {t.name: settings(t) for t in trials}}
 
 
-def check_same_sweep(out: Path, current: dict[str, Any]) -> None:
-    """An --out that already holds a sweep must hold this one."""
+def check_same_sweep(out: Path, current: dict[str, Any], defaults: dict[str, Any] | None = None) -> None:
+    """An --out that already holds a sweep must hold this one (``defaults``: the run config's field defaults)."""
     path = out / "sweep.json"
     if not path.exists():
         return
@@ -253,6 +261,9 @@ def check_same_sweep(out: Path, current: dict[str, Any]) -> None:
         raise ValueError(f"{out} holds a {saved.get('command')!r} sweep, not {current['command']!r}; "
                          "choose another --out")
     old, new = saved.get("trials", {}), current["trials"]
+    if defaults:  # a setting added to the run config since the sweep was written counts as its default
+        old = {name: {**{k: v for k, v in defaults.items() if k in new.get(name, {})}, **values}
+               for name, values in old.items()}
     if old == new:
         return
     added, removed = sorted(set(new) - set(old)), sorted(set(old) - set(new))
@@ -270,9 +281,29 @@ def check_same_sweep(out: Path, current: dict[str, Any]) -> None:
                      "choose another --out, or delete it to start over")
 
 
-def write_identity(out: Path, current: dict[str, Any], spec: SweepSpec) -> None:
+def source_commit() -> str | None:
+    """The git commit of the drwkv source this process runs (None outside a git checkout)."""
+    import subprocess
+
+    try:
+        done = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                              text=True, timeout=10)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return done.stdout.strip() or None if done.returncode == 0 else None
+
+
+def read_commit(out: Path) -> str | None:
+    """The commit the sweep in ``out`` last ran from, if it recorded one."""
+    try:
+        return json.loads((out / "sweep.json").read_text()).get("commit")
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def write_identity(out: Path, current: dict[str, Any], spec: SweepSpec, commit: str | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    payload = {**current, "spec": dataclasses.asdict(spec)}
+    payload = {**current, "spec": dataclasses.asdict(spec), "commit": commit}
     tmp = out / "sweep.json.tmp"
     tmp.write_text(json.dumps(payload, indent=2))
     tmp.replace(out / "sweep.json")

@@ -38,6 +38,11 @@ class ReplayBuffer:
             return sum(len(q) for q in self.per_task.values())
         return len(self.entries)
 
+    @property
+    def fills_every_update(self) -> bool:
+        """Whether every update's fresh segments enter the buffer (``offer``), not only a finished task."""
+        return self.policy != "fifo"
+
     def tasks(self) -> list[int]:
         if self.policy == "per-task-fifo":
             return sorted(t for t, q in self.per_task.items() if q)
