@@ -64,6 +64,7 @@ class LifelongConfig:
     ffn_ratio: float | None = None  # RWKV channel-mix hidden / C; None = 4 (v4), 3.5 (v5, v6)
     context_len: int = 20
     max_ep_len: int = 1000
+    init: str = "rwkv-lm"  # RWKV weight init: "rwkv-lm" or "published" (the published Decision-RWKV code's)
     # --- learning ------------------------------------------------------------------------------------
     strategy: str = "replay"
     replay_policy: str = "fifo"
@@ -163,7 +164,7 @@ PRESETS = {
                   replay_capacity=10_000, batch_size=96, replay_fraction=1 / 3, normalization="per-task",
                   reward_scale=1.0, target_return=12.0, eval_episodes=1, dclaw_eval_noise=0.0, eval_mode="window",
                   rwkv_dropout=0.0, ffn_ratio=4.0, loss_normalization="all-slots", weight_decay_scope="all",
-                  dataset_episodes=10_000),
+                  dataset_episodes=10_000, init="published"),
 }
 
 

@@ -5,6 +5,9 @@ from dataclasses import asdict, dataclass, fields
 
 KINDS = ("dt", "drwkv4", "drwkv5", "drwkv6")
 WKV_IMPLS = ("ops", "reference")
+# How the RWKV blocks' weights start: "rwkv-lm" (RWKV-LM's layer-dependent ratios, drwkv.models.rwkv) or
+# "published" (the published Decision-RWKV code's: see docs/training.md's fidelity table).
+INITS = ("rwkv-lm", "published")
 
 
 @dataclass
@@ -38,6 +41,7 @@ class ModelConfig:
     mix_lora_rank: int = 32  # v6: rank of the data-dependent token shift
     decay_lora_rank: int = 64  # v6: rank of the data-dependent decay
     wkv_impl: str = "ops"  # "ops" (C++ kernels) or "reference" (per-token PyTorch loops, slow)
+    init: str = "rwkv-lm"  # INITS; the RWKV kinds only (DT starts as CORL's)
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -54,6 +58,8 @@ class ModelConfig:
             raise ValueError(f"ffn_ratio must be > 0, got {self.ffn_ratio}")
         if self.ffn_dim is not None and (not isinstance(self.ffn_dim, int) or self.ffn_dim < 1):
             raise ValueError(f"ffn_dim must be a positive int, got {self.ffn_dim!r}")
+        if self.init not in INITS:
+            raise ValueError(f"init must be one of {INITS}, got {self.init!r}")
         if self.wkv_impl not in WKV_IMPLS:
             raise ValueError(f"wkv_impl must be one of {WKV_IMPLS}, got {self.wkv_impl!r}")
         if self.kind == "dt" and self.embed_dim % self.n_heads:

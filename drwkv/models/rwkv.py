@@ -6,10 +6,16 @@ whole sequence, and recurrent inference is the same function over one or two new
 state. The state of a layer is ``(time-mix x_prev, wkv state, channel-mix x_prev)``: the token-shift
 inputs of the last token and the WKV accumulator, a fixed size whatever the length of the episode.
 
-Initialisation follows RWKV-LM and depends on the real layer index (the published Decision-RWKV code
-passed the action dimension as every layer's index, so all its layers started identical):
-``ratio_0_to_1 = layer / (L - 1)``, ``ratio_1_to_almost0 = 1 - layer / L``; decay speeds spread across
-channels, faster in deeper layers; token-shift mixes ramp across channels with the ratios as exponents.
+Initialisation (``ModelConfig.init``):
+- ``rwkv-lm`` follows RWKV-LM and depends on the real layer index: ``ratio_0_to_1 = layer / (L - 1)``,
+  ``ratio_1_to_almost0 = 1 - layer / L``; decay speeds spread across channels, faster in deeper layers;
+  token-shift mixes ramp across channels with the ratios as exponents; ln_x starts at
+  ``((1 + layer) / L) ** 0.7``; v6's channel mix ramps with ``ratio_1_to_almost0 ** 3``.
+- ``published`` is the published Decision-RWKV code's: every block gets the action dimension as its layer
+  index (so all layers start alike, and ``act_dim >= L`` makes the ratios leave [0, 1]); ln_x weight 1
+  (GroupNorm's default); v6's channel mix ramps with the ratio itself, not cubed; every v6 low-rank
+  factor U(-1e-4, 1e-4).
+Both give every Linear weight N(0, 0.02) (``drwkv.models.decision._init_weights``).
 
 Mixes are stored as lerp weights towards the *current* token (``lerp(x_prev, x, mix)``) for every
 version; RWKV-LM v6 stores ``maa = 1 - mix`` instead, which is the same function.
@@ -180,8 +186,9 @@ class MatrixTimeMix(nn.Module):
         self.rkvg = StackedLinear(4, C, C)
         # RWKV-LM divides the WKV output by 8 before a GroupNorm with eps 1e-5: the same as eps 64e-5.
         self.ln_x = nn.GroupNorm(self.n_heads, C, eps=64e-5)
-        # RWKV-LM's ln_x scale starts at ((1 + layer) / L)^0.7: small in the first layers, 1 in the last.
-        nn.init.constant_(self.ln_x.weight, ((1 + layer) / config.n_layers) ** 0.7)
+        if config.init == "rwkv-lm":
+            # RWKV-LM's ln_x scale starts at ((1 + layer) / L)^0.7: small in the first layers, 1 in the last.
+            nn.init.constant_(self.ln_x.weight, ((1 + layer) / config.n_layers) ** 0.7)
         self.output = nn.Linear(C, C, bias=False)
         self.wkv = wkv_function(self.version, config.wkv_impl)
 
@@ -247,6 +254,9 @@ class TimeMix6(MatrixTimeMix):
         self.time_decay = nn.Parameter(decay_speeds(C, ratio_0_to_1, low=-6.0, span=5.0))
         self.decay_w1 = nn.Parameter(torch.zeros(C, D))
         self.decay_w2 = nn.Parameter(torch.empty(D, C).uniform_(-0.01, 0.01))
+        if config.init == "published":
+            for factor in (self.mix_w1, self.mix_w2, self.decay_w1, self.decay_w2):
+                nn.init.uniform_(factor, -1e-4, 1e-4)
 
     def mixed_inputs(self, x, prev):
         B, T, C = x.shape
@@ -274,14 +284,22 @@ TIME_MIXES = {"drwkv4": TimeMix4, "drwkv5": TimeMix5, "drwkv6": TimeMix6}
 # ----------------------------------------------------------------------------------------------------
 # Block and backbone
 # ----------------------------------------------------------------------------------------------------
+def init_layer_index(config, layer: int) -> int:
+    """The layer index the initial values are computed from: the real one, or (the published code) the
+    action dimension for every layer."""
+    return config.act_dim if config.init == "published" else layer
+
+
 class RWKVBlock(nn.Module):
     def __init__(self, config, layer: int):
         super().__init__()
         C = config.embed_dim
+        layer = init_layer_index(config, layer)
         self.ln1 = nn.LayerNorm(C)
         self.att = TIME_MIXES[config.kind](config, layer)
         self.ln2 = nn.LayerNorm(C)
-        self.ffn = ChannelMix(C, config.channel_mix_dim, layer, config.n_layers, cubed=config.kind == "drwkv6")
+        self.ffn = ChannelMix(C, config.channel_mix_dim, layer, config.n_layers,
+                              cubed=config.kind == "drwkv6" and config.init == "rwkv-lm")
         self.drop = Dropout(config.rwkv_residual_dropout)
 
     def forward(self, x, state, outputs: slice | None = None):

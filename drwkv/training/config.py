@@ -133,6 +133,7 @@ class TrainConfig:
     ffn_ratio: float | None = None  # RWKV channel-mix hidden / C; None = 4 (v4), 3.5 (v5, v6; RWKV-LM)
     context_len: int = 20  # K: steps per training segment (3K tokens)
     max_ep_len: int = 1000  # rows of the timestep embedding
+    init: str = "rwkv-lm"  # RWKV weight init: "rwkv-lm" or "published" (the published Decision-RWKV code's)
     # --- optimisation --------------------------------------------------------------------------------
     updates: int = 1000
     batch_size: int = 64
@@ -196,7 +197,7 @@ class TrainConfig:
 
 # The settings a run passes on to drwkv.models.make_model (shared by TrainConfig and LifelongConfig).
 MODEL_FIELDS = ("embed_dim", "n_layers", "n_heads", "head_size", "dropout", "rwkv_dropout", "ffn_ratio",
-                "context_len", "max_ep_len")
+                "context_len", "max_ep_len", "init")
 
 
 def model_kwargs(config) -> dict[str, Any]:
@@ -226,7 +227,7 @@ PRESETS: dict[str, dict[str, Any]] = {
                   ffn_ratio=4.0, context_len=20, max_ep_len=1000, batch_size=64, learning_rate=1e-4,
                   weight_decay=1e-4, weight_decay_scope="all", warmup_steps=1_000, grad_clip=0.25,
                   loss_normalization="all-slots", updates=10_000, eval_every=1_000, eval_episodes=10,
-                  eval_mode="window", reward_scale=0.001, target_returns=(12_000.0,)),
+                  eval_mode="window", reward_scale=0.001, target_returns=(12_000.0,), init="published"),
 }
 
 # CORL's evaluation targets for the D4RL locomotion tasks (used when a locomotion dataset is chosen
