@@ -241,3 +241,80 @@ def test_no_progress_silences_the_dataset_build_too(dataset_file, tmp_path, monk
                 if a != "--no-progress"] + [flag]
         assert train_main(argv) == 0
         assert builds[-1]["progress"] is expected
+
+
+# --- runs and sweeps saved by older code resume on this code -----------------------------------------
+# tests/fixtures/saved_runs/<commit>/ holds tiny runs as that commit wrote them (make_saved_runs.py): the
+# commit a grid was started from (3979c6c) and the last before the configs were composed from parts.
+SAVED = Path(__file__).resolve().parent / "fixtures" / "saved_runs"
+SAVED_COMMITS = ("3979c6c", "ae751c5")
+
+
+def _fixture_script():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_saved_runs", SAVED.parent / "make_saved_runs.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture
+def saved_run(tmp_path, monkeypatch):
+    """A working directory holding the fixture's datasets (named by relative paths in the saved configs)."""
+    script = _fixture_script()
+    script.write_datasets(tmp_path)
+    monkeypatch.chdir(tmp_path)
+
+    def copy(commit: str, part: str) -> Path:
+        import shutil
+
+        return Path(shutil.copytree(SAVED / commit / part, tmp_path / part))
+
+    return script, copy
+
+
+@pytest.mark.parametrize("commit", SAVED_COMMITS)
+def test_a_saved_train_run_is_recognised_and_continues(saved_run, commit, capsys):
+    script, copy = saved_run
+    out = copy(commit, "train")
+    assert train_main(script.TRAIN_ARGS) == 0
+    assert "is a finished run of 8 updates; nothing to do" in capsys.readouterr().err
+    changed = [*script.TRAIN_ARGS, "--learning-rate", "0.1"]
+    assert train_main(changed) == 2
+    assert "other settings (learning_rate: 0.0008 -> 0.1)" in capsys.readouterr().err
+    assert train_main([*script.TRAIN_ARGS, "--updates", "10"]) == 0
+    assert "resuming train from update 8" in capsys.readouterr().err
+    assert json.loads((out / "summary.json").read_text())["updates"] == 10
+
+
+@pytest.mark.parametrize("commit", SAVED_COMMITS)
+def test_a_saved_lifelong_run_resumes_after_its_second_task(saved_run, commit, capsys):
+    from drwkv.lifelong import LifelongConfig, finished_results
+
+    script, copy = saved_run
+    copy(commit, "lifelong")
+    config = LifelongConfig(**script.LIFELONG)
+    assert finished_results(config) is None  # recognised as the same run, not finished
+    with pytest.raises(ValueError, match=r"other settings \(learning_rate: 0.0008 -> 0.1\)"):
+        finished_results(LifelongConfig(**{**script.LIFELONG, "learning_rate": 0.1}))
+    results = LifelongRun(config).run()
+    assert "resuming lifelong after 2 of 3 tasks" in capsys.readouterr().err
+    assert results["stages_done"] == 3 and finished_results(config)["stages_done"] == 3
+
+
+@pytest.mark.parametrize("commit", SAVED_COMMITS)
+def test_a_saved_sweep_of_the_lifelong_recipe_is_the_same_sweep(saved_run, commit):
+    from drwkv.sweep.commands import get_command
+    from drwkv.sweep.spec import check_same_sweep, expand, identity, load_spec
+    from drwkv.training.run_dir import config_defaults
+
+    _, copy = saved_run
+    out = copy(commit, "sweep")
+    command = get_command("lifelong")
+    spec = load_spec("lifelong", command)
+    defaults = config_defaults(command.config_cls)
+    check_same_sweep(out, identity(command, expand(spec, command, out.resolve(), 1)), defaults)
+    spec.settings["learning_rate"] = 0.1
+    with pytest.raises(ValueError, match="holds a sweep with other settings"):
+        check_same_sweep(out, identity(command, expand(spec, command, out.resolve(), 1)), defaults)
