@@ -4,6 +4,7 @@
     python -m drwkv.data dclaw --valves available    # every valve that has a committed expert
     python -m drwkv.data dclaw --valves 0 3 --paper  # the paper's 10,000 episodes per valve
     python -m drwkv.data locomotion hopper medium    # D4RL's size (1M); --size 100000 for a quick one
+    python -m drwkv.data tmaze --length 100          # tmaze-L100: 1,000 scripted-oracle T-maze episodes
     python -m drwkv.data info FILE_OR_FOLDER         # summary of a D4RL .hdf5 or a Minari folder
     python -m drwkv.data list                        # committed policies and cached datasets
 
@@ -30,6 +31,7 @@ from drwkv.datasets.cached import (DEFAULT_DCLAW_EPISODES, PAPER_DCLAW_EPISODES,
 from drwkv.datasets.d4rl import read_d4rl
 from drwkv.datasets.minari import read_minari
 from drwkv.datasets.registry import DCLAW_VALVES, LOCOMOTION_IDS
+from drwkv.datasets.tmaze import DEFAULT_EPISODES as TMAZE_EPISODES, tmaze_dataset
 from drwkv.datasets.trajectories import TrajectoryDataset
 
 TABLE_HEADER = ("| dataset | transitions | episodes | mean return | max return | mean normalised | build time |\n"
@@ -71,6 +73,12 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--seed", type=int, default=0)
     m.add_argument("--force", action="store_true")
     m.add_argument("--batch", type=int, default=16)
+
+    t = sub.add_parser("tmaze", help="T-maze datasets (tmaze-L<L>) from the scripted oracle")
+    t.add_argument("--length", type=int, nargs="+", required=True, help="corridor length(s) L, each >= 2")
+    t.add_argument("--episodes", type=int, default=TMAZE_EPISODES)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--force", action="store_true")
 
     i = sub.add_parser("info", help="validate and summarise a D4RL .hdf5 file or a Minari folder")
     i.add_argument("path")
@@ -132,6 +140,14 @@ def _run(args) -> int:
                                      force=args.force, progress=True, batch=args.batch)
         print(_row(dataset))
         print(json.dumps(dataset.summary(), indent=1))
+    elif args.command == "tmaze":
+        try:
+            datasets = [tmaze_dataset(length, args.episodes, args.seed, args.cache_dir, force=args.force,
+                                      progress=True) for length in args.length]
+        except ValueError as error:
+            raise SystemExit(f"error: {error}") from None
+        print(TABLE_HEADER)
+        print("\n".join(_row(dataset) for dataset in datasets))
     elif args.command == "info":
         path = Path(args.path)
         dataset = read_minari(path) if path.is_dir() else read_d4rl(path)

@@ -179,13 +179,13 @@ def _make_config(command: Command, values: dict[str, Any], what: str):
 
 def _check_datasets(command: Command, trial_values: dict[str, Any], config) -> None:
     """Every dataset a trial names exists (a file or folder) or is one we can build, before anything trains."""
-    from drwkv.training.datasets import dataset_names
+    from drwkv.training.datasets import dataset_names, is_dataset_name
 
     known = set(dataset_names())
     names = command.dataset_names(config)
     source = "dataset" if command.name == "train" else "datasets" if config.datasets else "tasks"
     for name in names:
-        if not (Path(name).expanduser().exists() or name in known):
+        if not (Path(name).expanduser().exists() or is_dataset_name(name)):
             raise ValueError(f"{flag(source)} {trial_values.get(source, getattr(config, source))!r}: unknown "
                              f"dataset {name!r}: not a file or folder, and not one of {', '.join(sorted(known))}")
 

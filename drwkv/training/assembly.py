@@ -71,8 +71,17 @@ def check_env_matches(dataset: TrajectoryDataset) -> None:
     env = gym.make(env_id, **dataset.metadata.env_make_kwargs())  # as recorded: kwargs and time limit
     try:
         obs_shape, act_shape = env.observation_space.shape, env.action_space.shape
+        env_length = getattr(env.unwrapped, "length", None)
     finally:
         env.close()
+    # A T-maze's length L changes no shape, so it is checked by value (an --env-id drops the recorded L).
+    data_length = dataset.metadata.extra.get("corridor_length")
+    if data_length is not None and env_length != data_length:
+        raise ValueError(
+            f"dataset {dataset.metadata.name!r} was recorded in a T-maze of length L = {data_length}, but "
+            f"{dataset.metadata.env_description()} has L = {env_length}: build the dataset for L = {env_length} "
+            f"(python -m drwkv.data tmaze --length {env_length}) or run in the dataset's maze"
+        )
     if obs_shape != (dataset.obs_dim,) or act_shape != (dataset.act_dim,):
         raise ValueError(
             f"dataset {dataset.metadata.name!r} has observations of {dataset.obs_dim} and actions of "

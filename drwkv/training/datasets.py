@@ -8,6 +8,7 @@ from drwkv.datasets import TrajectoryDataset, read_d4rl, read_minari
 from drwkv.datasets.builders import LOCOMOTION_LEVELS
 from drwkv.datasets.cached import dclaw_dataset, locomotion_dataset
 from drwkv.datasets.registry import LOCOMOTION_IDS
+from drwkv.datasets.tmaze import parse_name as tmaze_length, tmaze_dataset
 
 DCLAW_NAME = re.compile(r"^dclaw-T(\d)-expert$")
 
@@ -15,7 +16,12 @@ DCLAW_NAME = re.compile(r"^dclaw-T(\d)-expert$")
 def dataset_names() -> list[str]:
     return [f"dclaw-T{k}-expert" for k in range(10)] + [
         f"{env}-{level}" for env in LOCOMOTION_IDS for level in LOCOMOTION_LEVELS
-    ]
+    ] + ["tmaze-L<L> (L >= 2)"]
+
+
+def is_dataset_name(name: str) -> bool:
+    """A name ``open_dataset`` builds: one of ``dataset_names()`` or ``tmaze-L{L}`` for any L."""
+    return name in dataset_names() or tmaze_length(name) is not None
 
 
 def open_dataset(name: str, cache_dir: str | None = None, episodes: int = 300,
@@ -36,6 +42,8 @@ def open_dataset(name: str, cache_dir: str | None = None, episodes: int = 300,
                          "whose environment is known")
     if match := DCLAW_NAME.match(name):
         return dclaw_dataset(int(match.group(1)), episodes=episodes, cache=cache_dir, progress=progress)
+    if (length := tmaze_length(name)) is not None:
+        return tmaze_dataset(length, cache=cache_dir, progress=progress)
     for env in LOCOMOTION_IDS:
         for level in LOCOMOTION_LEVELS:
             if name == f"{env}-{level}":
