@@ -286,6 +286,7 @@ def test_a_fresh_machine_reruns_no_committed_lifelong_trial(tmp_path, capsys):
     assert [r["status"] for r in rows] == ["done"] * 4
     assert {r["published_return"] for r in rows} == {"12.0"} and {r["j_lrl"] for r in rows} == {"0.75"}
     assert "State: 4 done." in (out / "summary.md").read_text()
+    assert (out / "j_lrl_by_method.png").stat().st_size > 0
 
 
 def test_the_summary_states_each_trials_state_and_the_grids_eta():
@@ -329,3 +330,19 @@ def test_a_sweep_run_from_another_commit_says_so_and_goes_on(dataset_file, tmp_p
     assert main(argv) == 0
     err = capsys.readouterr().err
     assert "was started from commit 0123456789" in err  # the tests run from a git checkout
+
+
+def test_each_kind_is_compared_with_dt_by_a_bootstrap_interval_over_seeds():
+    from drwkv.sweep.compare import bootstrap_difference, comparison_rows
+
+    diff, low, high = bootstrap_difference([3.0, 3.0, 3.0], [1.0, 1.0, 1.0])
+    assert (diff, low, high) == (2.0, 2.0, 2.0)  # no spread: the interval is the point
+    diff, low, high = bootstrap_difference([1.0, 2.0, 3.0], [0.0, 1.0, 2.0])
+    assert diff == pytest.approx(1.0) and low < 1.0 < high and low >= -1.0 and high <= 3.0
+    rows = [{"dataset": d, "kind": k, "seed": s, "status": "done", "normalized_score": v}
+            for d, base in (("hopper", 50.0), ("walker", 70.0)) for s in (0, 1, 2)
+            for k, v in (("dt", base + s), ("drwkv6", base + 10 + s))]
+    rows.append({"dataset": "hopper", "kind": "drwkv6", "seed": 3, "status": "pending", "normalized_score": None})
+    table = comparison_rows(rows, ["dataset", "kind", "seed"], "normalized_score")
+    assert [(r["dataset"], r["kind"], r["n"], r["difference"]) for r in table] == [
+        ("hopper", "drwkv6", 3, pytest.approx(10.0)), ("walker", "drwkv6", 3, pytest.approx(10.0))]

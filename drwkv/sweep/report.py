@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from drwkv.sweep import compare
 from drwkv.sweep.commands import Command
 from drwkv.sweep.spec import Trial
 
@@ -113,6 +114,11 @@ def write_summary(out: Path, command: Command, axes: list[str], rows: list[dict[
     figure = headline(command.columns, table)
     if figure and plot_summary(out / "summary.png", table, keys, figure):
         lines += ["", f"![{figure} per cell](summary.png)"]
+    if command.name == "lifelong" and compare.plot_lifelong_curves(out, rows, axes):
+        lines += ["", "![J_LRL after each task, per method](j_lrl_by_method.png)"]
+    if compare.write_comparison(out, rows, axes, figure):
+        lines += ["", f"Each kind against {compare.BASELINE_KIND} ({figure}, bootstrap interval over seeds): "
+                  "[comparison.md](comparison.md)"]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
 
 
