@@ -1,4 +1,5 @@
-"""SAC experts: the numpy actor export and a tiny resumable training run (a few hundred steps)."""
+"""Behaviour policies (SAC / TQC): the numpy actor export, tiny resumable training runs (a few hundred steps),
+level selection, status, and the command line over them."""
 import json
 
 import gymnasium as gym
@@ -8,6 +9,10 @@ import torch
 
 from drwkv import experts
 from drwkv.datasets.sac_actor import SquashedGaussianActor
+from drwkv.experts import ExpertTrainConfig, LevelsConfig, callbacks, config as experts_config, levels
+from drwkv.experts.cli import main
+
+TINY = {"learning_starts": 100, "batch_size": 32, "net": (16, 16), "checkpoint_every": 100}
 
 
 def test_numpy_actor_matches_stable_baselines3():
@@ -28,46 +33,65 @@ def test_numpy_actor_matches_stable_baselines3():
 
 def test_tiny_training_run_exports_evaluates_and_resumes(tmp_path):
     out, work = tmp_path / "policies", tmp_path / "work"
-    common = ["--out-dir", str(out), "--workdir", str(work), "--learning-starts", "100", "--batch-size", "32",
-              "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "2"]
-    experts.main(["train", "Pendulum-v1", "--steps", "200", *common])
-    report = json.loads((out / "Pendulum-v1.json").read_text())
+    common = {"out_dir": str(out), "workdir": str(work), "eval_episodes": 2, **TINY}
+    report = experts.train_expert(ExpertTrainConfig("Pendulum-v1", steps=200, **common))
+    assert report == json.loads((out / "Pendulum-v1.json").read_text())
     assert report["train_steps"] == 200 and report["env_id"] == "Pendulum-v1"
-    assert report["command"].startswith("python -m drwkv.experts train Pendulum-v1 --steps 200")
+    # Called from Python, the run records the command line that reproduces it.
+    assert report["command"] == (f"python -m drwkv.experts train Pendulum-v1 --steps 200 --workdir {work} "
+                                 f"--out-dir {out} --checkpoint-every 100 --eval-episodes 2 --learning-starts 100 "
+                                 "--batch-size 32 --net 16 16")
     evaluation = report["evaluation"]
     assert evaluation["episodes"] == 2 and evaluation["deterministic"]["length_mean"] == 200
     assert {"deterministic", "sampled", "random"} <= evaluation.keys()
     actor = SquashedGaussianActor.load(out / "Pendulum-v1.npz")
     assert report["actor_sha256"] == actor.fingerprint() and actor.obs_dim == 3
     # The same command with a larger budget resumes from the checkpoint instead of starting over.
-    experts.main(["train", "Pendulum-v1", "--steps", "300", *common])
-    resumed = json.loads((out / "Pendulum-v1.json").read_text())
+    resumed = experts.train_expert(ExpertTrainConfig("Pendulum-v1", steps=300, **common))
     assert resumed["train_steps"] == 300 and len(resumed["commands_run"]) == 2
     assert json.loads((work / "progress.json").read_text())["steps"] == 300
     # Evaluation is seeded: re-evaluating the exported actor gives the same numbers.
-    again = experts.evaluate("Pendulum-v1", SquashedGaussianActor.load(out / "Pendulum-v1.npz"), episodes=2)
+    again = experts.evaluate_actor("Pendulum-v1", SquashedGaussianActor.load(out / "Pendulum-v1.npz"), episodes=2)
     assert again["deterministic"] == resumed["evaluation"]["deterministic"]
 
 
-def test_unknown_environment_is_a_clear_error():
+def test_bad_settings_are_one_line_errors(capsys):
     with pytest.raises(ValueError, match="unknown environment 'dclaw-T12'"):
-        experts.gym_id("dclaw-T12")
+        ExpertTrainConfig("dclaw-T12")
+    with pytest.raises(ValueError, match="--algo must be one of sac, tqc, got 'ppo'"):
+        ExpertTrainConfig("Pendulum-v1", algo="ppo")
+    with pytest.raises(ValueError, match="--eval-episodes must be >= 1, got 0"):
+        LevelsConfig("hopper", run="hopper-tqc", eval_episodes=0)
+    for argv, message in ((["train", "ant"], "experts train: unknown environment 'ant'"),
+                          (["train", "Pendulum-v1", "--steps", "0"], "experts train: --steps must be >= 1, got 0"),
+                          (["evaluate", "dclaw-T12"], "experts evaluate: unknown environment 'dclaw-T12'"),
+                          (["evaluate", "dclaw-T0", "--episodes", "0"],
+                           "experts evaluate: evaluation episodes must be >= 1, got 0")):
+        with pytest.raises(SystemExit) as stop:
+            main(argv)
+        assert str(stop.value).startswith(message) and "\n" not in str(stop.value)
+
+
+def test_config_resolves_its_defaults():
+    config = ExpertTrainConfig("dclaw-T0", steps=5000, stop_success=0.95, net=[64, 64])
+    assert (config.name, config.buffer_size, config.target_success, config.net) == ("dclaw-T0", 5000, 0.9, (64, 64))
+    assert config.stop_check_every == 10_000
+    assert ExpertTrainConfig("dclaw-T0").stop_check_every == 0  # no stop criterion: no quick evaluations
+    assert LevelsConfig("hopper", run="a", seed=2).medium_seed == 2
 
 
 def test_warm_start_from_another_run(tmp_path, monkeypatch):
     monkeypatch.setenv("DRWKV_CACHE", str(tmp_path / "cache"))
-    common = ["--out-dir", str(tmp_path / "out"), "--learning-starts", "100", "--batch-size", "32",
-              "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "1"]
-    experts.main(["train", "Pendulum-v1", "--steps", "150", *common])
-    experts.main(["train", "Pendulum-v1", "--name", "warm", "--init-from", "Pendulum-v1", "--steps", "150", *common])
-    report = json.loads((tmp_path / "out" / "warm.json").read_text())
+    common = {"out_dir": str(tmp_path / "out"), "eval_episodes": 1, "steps": 150, **TINY}
+    experts.train_expert(ExpertTrainConfig("Pendulum-v1", **common))
+    report = experts.train_expert(ExpertTrainConfig("Pendulum-v1", name="warm", init_from="Pendulum-v1", **common))
     assert report["initialized_from"]["run"] == "Pendulum-v1" and report["train_steps"] == 150
     with pytest.raises(SystemExit, match="--init-from nothing: no checkpoint"):
-        experts.main(["train", "Pendulum-v1", "--name", "cold", "--init-from", "nothing", *common])
+        experts.train_expert(ExpertTrainConfig("Pendulum-v1", name="cold", init_from="nothing", **common))
 
 
 def _pendulum_run(out, work, *extra):
-    experts.main(["train", "Pendulum-v1", "--name", "run", "--steps", "500", "--out-dir", str(out), "--workdir",
+    main(["train", "Pendulum-v1", "--name", "run", "--steps", "500", "--out-dir", str(out), "--workdir",
                   str(work), "--learning-starts", "100", "--batch-size", "32", "--net", "16", "16",
                   "--checkpoint-every", "100", "--snapshot-every", "100", "--quick-eval-episodes", "1",
                   "--eval-episodes", "1", *extra])
@@ -88,7 +112,7 @@ def _fake_returns(monkeypatch, work, quick, full, *more_runs):
         (folder / "progress.json").write_text(json.dumps(progress))
     evaluated = []
 
-    def evaluate(env, actor, episodes, seed=experts.EVAL_SEED, quick=False):
+    def evaluate_actor(env, actor, episodes, seed=experts.EVAL_SEED, quick=False):
         value = by_fingerprint[actor.fingerprint()]
         evaluated.append(value)
         entry = {"return_mean": value, "return_std": 0.0, "return_min": value, "return_max": value,
@@ -96,7 +120,7 @@ def _fake_returns(monkeypatch, work, quick, full, *more_runs):
         return {"episodes": episodes, "seed": seed, "deterministic": entry, "sampled": entry,
                 "random": {"return_mean": -1000.0, "return_std": 0.0}}
 
-    monkeypatch.setattr(experts, "evaluate", evaluate)
+    monkeypatch.setattr(levels, "evaluate_actor", evaluate_actor)
     return evaluated
 
 
@@ -106,10 +130,13 @@ def test_levels_pick_expert_and_medium_by_full_evaluation(tmp_path, monkeypatch)
     (out / "Pendulum-v1-medium-snapshot-00999999.npz").write_bytes(b"stale")  # from an older selection
     # Quick returns rank 500 above 400, but the full evaluation says 400 is the better expert (300).
     _fake_returns(monkeypatch, work, quick=(10.0, 40.0, 90.0, 290.0, 310.0), full=(12.0, 45.0, 100.0, 300.0, 250.0))
-    experts.main(["levels", "Pendulum-v1", "--run", "run", "--workdir", str(work), "--out-dir", str(out),
-                  "--eval-episodes", "2"])
+    reports = experts.select_levels(LevelsConfig("Pendulum-v1", run="run", workdir=str(work), out_dir=str(out),
+                                                 eval_episodes=2))
     expert = json.loads((out / "Pendulum-v1-expert.json").read_text())
     medium = json.loads((out / "Pendulum-v1-medium.json").read_text())
+    assert reports == {"expert": expert, "medium": medium}
+    assert expert["command"] == f"python -m drwkv.experts levels Pendulum-v1 --run run --workdir {work} " \
+                                f"--out-dir {out} --eval-episodes 2"
     assert expert["train_steps"] == 400 and medium["train_steps"] == 300  # 100 is nearest 300 / 3
     assert {c["steps"]: c["sampled_return"] for c in expert["candidates"]} == {500: 250.0, 400: 300.0, 300: 100.0}
     assert [s["policy"] for s in medium["snapshots"]] == [f"Pendulum-v1-medium-snapshot-{k:08d}"
@@ -121,7 +148,7 @@ def test_levels_pick_expert_and_medium_by_full_evaluation(tmp_path, monkeypatch)
     assert expert["actor_sha256"] == snapshot.fingerprint()
     assert medium["fraction_of_expert_return"] == pytest.approx(100.0 / 300.0)
     with pytest.raises(SystemExit, match="no run at"):
-        experts.main(["levels", "Pendulum-v1", "--run", "missing", "--workdir", str(tmp_path / "none")])
+        experts.select_levels(LevelsConfig("Pendulum-v1", run="missing", workdir=str(tmp_path / "none")))
 
 
 def test_levels_list_as_medium_candidates_only_the_snapshots_judged_for_the_medium(tmp_path, monkeypatch):
@@ -130,7 +157,7 @@ def test_levels_list_as_medium_candidates_only_the_snapshots_judged_for_the_medi
     # The expert is 500; 400 was evaluated in full as an expert candidate, and it is earlier than the
     # expert, but it is far from a third of the expert, so it was never a medium candidate.
     _fake_returns(monkeypatch, work, quick=(10.0, 40.0, 90.0, 290.0, 310.0), full=(12.0, 45.0, 100.0, 250.0, 300.0))
-    experts.main(["levels", "Pendulum-v1", "--run", "run", "--workdir", str(work), "--out-dir", str(out),
+    main(["levels", "Pendulum-v1", "--run", "run", "--workdir", str(work), "--out-dir", str(out),
                   "--eval-episodes", "2"])
     expert = json.loads((out / "Pendulum-v1-expert.json").read_text())
     medium = json.loads((out / "Pendulum-v1-medium.json").read_text())
@@ -144,7 +171,7 @@ def test_levels_refuse_a_medium_outside_a_quarter_to_045_of_the_expert(tmp_path,
     # Returns jump from 5% to 80% of the expert: nothing is near a third.
     _fake_returns(monkeypatch, work, quick=(5.0, 15.0, 240.0, 300.0, 280.0), full=(5.0, 15.0, 240.0, 300.0, 280.0))
     with pytest.raises(SystemExit, match=r"no snapshot of run reaches 0.25-0.45 of the expert's 300.0"):
-        experts.main(["levels", "Pendulum-v1", "--run", "run", "--workdir", str(work), "--out-dir", str(out)])
+        main(["levels", "Pendulum-v1", "--run", "run", "--workdir", str(work), "--out-dir", str(out)])
     assert not (out / "Pendulum-v1-expert.json").exists()
 
 
@@ -156,8 +183,8 @@ def test_levels_take_the_medium_from_a_second_run(tmp_path, monkeypatch):
     _fake_returns(monkeypatch, work, (5.0, 15.0, 240.0, 300.0, 280.0), (5.0, 15.0, 240.0, 300.0, 280.0),
                   (second, (20.0, 60.0, 90.0, 140.0, 200.0), (20.0, 60.0, 95.0, 130.0, 200.0)))
     with pytest.raises(SystemExit, match="--medium-run"):
-        experts.main(["levels", "Pendulum-v1", "--run", "run", "--workdir", str(work), "--out-dir", str(out)])
-    experts.main(["levels", "Pendulum-v1", "--run", "run", "--workdir", str(work), "--out-dir", str(out),
+        main(["levels", "Pendulum-v1", "--run", "run", "--workdir", str(work), "--out-dir", str(out)])
+    main(["levels", "Pendulum-v1", "--run", "run", "--workdir", str(work), "--out-dir", str(out),
                   "--medium-run", "second", "--medium-workdir", str(second)])
     expert = json.loads((out / "Pendulum-v1-expert.json").read_text())
     medium = json.loads((out / "Pendulum-v1-medium.json").read_text())
@@ -179,7 +206,7 @@ def test_tqc_run_resumes_from_a_weights_only_checkpoint_and_shows_in_status(tmp_
     common = ["--algo", "tqc", "--name", "loco", "--out-dir", str(out), "--learning-starts", "50",
               "--batch-size", "16", "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "1",
               "--snapshot-every", "100", "--quick-eval-episodes", "1", "--commit-checkpoints"]
-    experts.main(["train", "Pendulum-v1", "--steps", "200", *common])
+    main(["train", "Pendulum-v1", "--steps", "200", *common])
     committed = out / "runs" / "loco-seed0"
     assert (committed / "model.zip").is_file() and not (committed / "replay_buffer.pkl").exists()
     assert json.loads((committed / "progress.json").read_text())["algo"] == "tqc"
@@ -187,15 +214,15 @@ def test_tqc_run_resumes_from_a_weights_only_checkpoint_and_shows_in_status(tmp_
     assert report["algorithm"].startswith("TQC (sb3-contrib")
     # A fresh machine: no cache, only the committed weights-only copy. The run goes on with a fresh buffer.
     monkeypatch.setenv("DRWKV_CACHE", str(tmp_path / "fresh-cache"))
-    experts.main(["train", "Pendulum-v1", "--steps", "300", *common])
+    main(["train", "Pendulum-v1", "--steps", "300", *common])
     progress = json.loads((tmp_path / "fresh-cache" / "experts" / "loco-seed0" / "progress.json").read_text())
     assert progress["steps"] == 300 and len(progress["buffer_resets"]) == 1
     assert progress["buffer_resets"][0]["steps"] == 200
     capsys.readouterr()
-    rows = {row["run"]: row for row in experts.status()}
+    rows = {row["run"]: row for row in experts.expert_runs_status()}
     assert rows["loco-seed0"]["steps"] == 300 and rows["loco-seed0"]["target_steps"] == 300
     assert rows["loco-seed0"]["latest_eval_steps"] == 300 and rows["loco-seed0"]["eta_hours"] == 0
-    experts.main(["status", "--plot", str(tmp_path / "curves.png")])
+    main(["status", "--plot", str(tmp_path / "curves.png")])
     row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| loco-seed0 |"))
     assert row.startswith("| loco-seed0 | done | tqc | 300 | 300 |") and row.endswith("| 1 |  |")  # no levels taken
     assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -206,11 +233,11 @@ def test_a_run_being_trained_is_locked_against_a_second_process_and_shows_as_run
     out = tmp_path / "policies"
     common = ["--name", "busy", "--out-dir", str(out), "--learning-starts", "50", "--batch-size", "16",
               "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "1"]
-    experts.main(["train", "Pendulum-v1", "--steps", "100", *common])
+    main(["train", "Pendulum-v1", "--steps", "100", *common])
     work = tmp_path / "cache" / "experts" / "busy-seed0"
 
     def state() -> str:
-        return next(row["state"] for row in experts.status(policy_dir=out) if row["run"] == "busy-seed0")
+        return next(row["state"] for row in experts.expert_runs_status(policy_dir=out) if row["run"] == "busy-seed0")
 
     assert state() == "done"
     model = (work / "model.zip").read_bytes()
@@ -218,7 +245,7 @@ def test_a_run_being_trained_is_locked_against_a_second_process_and_shows_as_run
         assert experts.run_is_training(work)
         assert state() == "running"
         with pytest.raises(SystemExit, match=r"run busy in .* is already being trained \(pid \d+ since "):
-            experts.main(["train", "Pendulum-v1", "--steps", "200", *common])
+            main(["train", "Pendulum-v1", "--steps", "200", *common])
     assert (work / "model.zip").read_bytes() == model
     assert not experts.run_is_training(work)
     progress = json.loads((work / "progress.json").read_text())
@@ -234,17 +261,17 @@ def test_corrupt_or_other_algorithm_checkpoints_are_refused_and_left_alone(tmp_p
     out, work = tmp_path / "policies", tmp_path / "work"
     common = ["--out-dir", str(out), "--workdir", str(work), "--learning-starts", "50", "--batch-size", "16",
               "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "1"]
-    experts.main(["train", "Pendulum-v1", "--steps", "100", *common])
+    main(["train", "Pendulum-v1", "--steps", "100", *common])
     with pytest.raises(SystemExit, match=r"run Pendulum-v1 .* is SAC, not TQC \(pass --algo sac"):
-        experts.main(["train", "Pendulum-v1", "--steps", "200", "--algo", "tqc", *common])
+        main(["train", "Pendulum-v1", "--steps", "200", "--algo", "tqc", *common])
     progress = json.loads((work / "progress.json").read_text())
     progress["algo"] = "tqc"  # a progress file that disagrees with its model
     (work / "progress.json").write_text(json.dumps(progress))
     with pytest.raises(SystemExit, match=r"holds a SAC model, not TQC"):
-        experts.main(["train", "Pendulum-v1", "--steps", "200", "--algo", "tqc", *common])
+        main(["train", "Pendulum-v1", "--steps", "200", "--algo", "tqc", *common])
     (work / "model.zip").write_bytes(b"not a zip")
     with pytest.raises(SystemExit, match=r"model.zip is corrupt or not an SB3 model"):
-        experts.main(["train", "Pendulum-v1", "--steps", "200", "--algo", "tqc", *common])
+        main(["train", "Pendulum-v1", "--steps", "200", "--algo", "tqc", *common])
     assert (work / "model.zip").read_bytes() == b"not a zip"
 
 
@@ -288,29 +315,40 @@ def test_weights_only_export_keeps_medium_candidates_and_skips_lost_snapshots(tm
 
 
 def test_dense_snapshots_inside_the_medium_window_only(tmp_path, monkeypatch):
-    import importlib
-
-    refs = importlib.import_module("drwkv.datasets.reference_scores")  # the package re-exports the function
-
     out, work = tmp_path / "out", tmp_path / "work"
     with pytest.raises(SystemExit, match="has no D4RL expert return"):
         _pendulum_run(out, work, "--steps", "200", "--dense-snapshot-every", "50")
-    monkeypatch.setattr(refs, "reference_scores", lambda name: (-1000.0, 100.0))
+    for module in (experts_config, callbacks):
+        monkeypatch.setattr(module, "reference_scores", lambda name: (-1000.0, 100.0))
     with pytest.raises(SystemExit, match="must be positive and divide --snapshot-every"):
         _pendulum_run(out, work, "--steps", "200", "--dense-snapshot-every", "30")
     # A window wide enough for any Pendulum return: every 50 steps once a first snapshot exists.
-    monkeypatch.setattr(experts, "DENSE_SNAPSHOT_WINDOW", (-100.0, 100.0))
+    monkeypatch.setattr(callbacks, "DENSE_SNAPSHOT_WINDOW", (-100.0, 100.0))
     _pendulum_run(out, work, "--steps", "250", "--dense-snapshot-every", "50")
     progress = json.loads((work / "progress.json").read_text())
     assert [s["steps"] for s in progress["snapshots"]] == [100, 150, 200, 250]
     # A window no return reaches: the regular interval only.
-    monkeypatch.setattr(experts, "DENSE_SNAPSHOT_WINDOW", (50.0, 60.0))
+    monkeypatch.setattr(callbacks, "DENSE_SNAPSHOT_WINDOW", (50.0, 60.0))
     _pendulum_run(out, tmp_path / "work2", "--steps", "250", "--dense-snapshot-every", "50")
     progress = json.loads((tmp_path / "work2" / "progress.json").read_text())
     assert [s["steps"] for s in progress["snapshots"]] == [100, 200]
 
 
 def test_list_names_each_committed_policys_algorithm(capsys):
-    experts.main(["list"])
+    main(["list"])
     rows = {line.split(" | ")[0].strip("| "): line for line in capsys.readouterr().out.splitlines()[2:]}
     assert " | SAC | " in rows["dclaw-T0"] and " | TQC | " in rows["hopper-expert"]
+
+
+def test_stop_return_ends_the_run_at_the_first_quick_evaluation_reaching_it(tmp_path):
+    work = tmp_path / "work"
+    config = ExpertTrainConfig("Pendulum-v1", steps=400, out_dir=str(tmp_path / "out"), workdir=str(work),
+                               eval_every=100, min_steps=200, stop_return=-1e9, quick_eval_episodes=1,
+                               eval_episodes=1, **TINY)
+    report = experts.train_expert(config)
+    progress = json.loads((work / "progress.json").read_text())
+    # No quick evaluation before --min-steps; the first one (at 200) reaches the threshold and stops the run.
+    assert [e["steps"] for e in progress["evaluations"]] == [200]
+    assert progress["stopped"]["steps"] == 200 and progress["stopped"]["reason"].endswith(">= -1000000000.0")
+    assert report["train_steps"] == 200 and report["stopped_early"] == progress["stopped"]
+    assert [step for step, _ in progress["timeline"]] == [100, 200]  # one checkpoint per step, the stop's last

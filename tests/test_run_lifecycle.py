@@ -93,8 +93,8 @@ def test_experts_train_signal_checkpoints_and_resumes(tmp_path, monkeypatch, cap
                 signal.raise_signal(signal.SIGINT)
             return self.env.step(action)
 
-    make_env = experts.make_env
-    monkeypatch.setattr(experts, "make_env", lambda key: SignalAtStep(make_env(key)))
+    make_env = experts.run.make_env
+    monkeypatch.setattr(experts.run, "make_env", lambda key: SignalAtStep(make_env(key)))
     work = tmp_path / "work"
     argv = ["train", "Pendulum-v1", "--steps", "200", "--out-dir", str(tmp_path / "out"), "--workdir", str(work),
             "--learning-starts", "100", "--batch-size", "32", "--net", "16", "16", "--checkpoint-every", "100",
