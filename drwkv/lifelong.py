@@ -20,92 +20,55 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from drwkv.datasets.registry import DCLAW_VALVES
-from drwkv.mixed_precision import check_precision
-from drwkv.training.assembly import assemble_run
-from drwkv.training.config import (DCLAW_EVAL_NOISE, check_at_least, check_field_types, check_learning_settings,
-                                   check_recipe, config_from_args)
-from drwkv.training.evaluation import eval_env_kwargs, evaluate
+from drwkv.flags import parse_config
+from drwkv.training.assembly import NORMALIZATIONS, assemble_run
+from drwkv.training.config import SharedConfig, check_at_least, with_defaults
+from drwkv.training.evaluation import eval_env_kwargs, evaluate_model
 from drwkv.training.ewc import EWC
 from drwkv.training.interrupts import Interrupted, pending, stop_on_signals
 from drwkv.training.lifelong_metrics import j_lrl, transfer_metrics
 from drwkv.training.replay import POLICIES, ReplayBuffer
-from drwkv.training.run_dir import check_resumable, config_defaults, write_json
+from drwkv.training.resume import check_resumable, config_defaults
+from drwkv.training.run_files import write_json
 from drwkv.training.segments import Batch
+from drwkv.policy import MODEL_FILE, POLICY_FILE
 from drwkv.training.trainer import CHECKPOINT_NAME
 
 STRATEGIES = ("replay", "finetune", "multitask", "ewc")
-NORMALIZATIONS = ("global", "per-task")
 
 
-@dataclass
-class LifelongConfig:
-    # --- tasks and data ------------------------------------------------------------------------------
-    tasks: tuple[int, ...] = tuple(range(10))  # valve order
-    datasets: tuple[str, ...] = ()  # one per task; () = dclaw-T{k}-expert, built if missing
-    dataset_episodes: int = 100
-    dataset_steps: int | None = None  # transitions per built locomotion dataset (None: D4RL's size)
-    cache_dir: str | None = None
-    normalization: str = "global"  # one normaliser over all tasks; per-task statistics leak the task identity
-    # --- model ---------------------------------------------------------------------------------------
-    kind: str = "drwkv6"
-    embed_dim: int = 128
-    n_layers: int = 3
-    n_heads: int = 1
-    head_size: int = 64
-    dropout: float = 0.1
-    rwkv_dropout: float | None = None  # the RWKV blocks' residual dropout; None = dropout
-    ffn_ratio: float | None = None  # RWKV channel-mix hidden / C; None = 4 (v4), 3.5 (v5, v6)
-    context_len: int = 20
-    max_ep_len: int = 1000
-    init: str = "rwkv-lm"  # RWKV weight init: "rwkv-lm" or "published" (the published Decision-RWKV code's)
-    # --- learning ------------------------------------------------------------------------------------
-    strategy: str = "replay"
-    replay_policy: str = "fifo"
+# A run builds a dataset per task and evaluates every task after each one: smaller datasets, fewer episodes.
+@with_defaults(dataset_episodes=100, eval_episodes=10)
+class LifelongConfig(SharedConfig):
+    """drwkv.lifelong: one model learns the tasks one after another, evaluated on every task after each."""
+
+    tasks: tuple[int, ...] = tuple(range(10))  # the D'Claw valves in the order they are learned
+    datasets: tuple[str, ...] = ()  # one dataset per task; empty: dclaw-T<k>-expert, built if missing
+    normalization: str = "global"  # global (one normaliser over all tasks), per-task (leaks the task) or none
+    strategy: str = "replay"  # replay, finetune (no replay), multitask (one joint run: the ceiling) or ewc
+    replay_policy: str = "fifo"  # replay: fifo (the paper's text), per-task-fifo (its code's) or reservoir
     replay_capacity: int = 10_000  # entries (20-step segments) in all, or per task for per-task-fifo
     replay_fraction: float = 1 / 3  # of every batch (the published code: 32 replayed beside 64 fresh)
-    ewc_strength: float = 100.0
-    ewc_batches: int = 16
-    updates_per_task: int = 1_000
-    batch_size: int = 64
-    learning_rate: float = 8e-4
-    weight_decay: float = 1e-4
-    betas: tuple[float, float] = (0.9, 0.999)
-    warmup_steps: int = 100
-    grad_clip: float = 0.25
-    precision: str = "fp32"  # "bf16": forward under CPU autocast (drwkv.mixed_precision)
-    weight_decay_scope: str = "matrices"  # or "all" (CORL, the published code's optimiser)
-    loss_normalization: str = "real-steps"  # or "all-slots" (CORL)
-    state_carry: bool = False  # single-task only (drwkv.train); kept so the shared recipe checks apply
-    reward_scale: float = 0.01
+    ewc_strength: float = 100.0  # ewc: the penalty's weight
+    ewc_batches: int = 16  # ewc: batches that estimate the Fisher information after each task
+    updates_per_task: int = 1_000  # optimiser updates per task (multitask: their total over all tasks)
     reset_optimizer: bool = True  # a fresh AdamW and warmup per task, as the published code did (not multitask)
-    # --- evaluation and run --------------------------------------------------------------------------
-    eval_episodes: int = 10
-    eval_mode: str | None = None  # "recurrent" or "window"; None: window for dt, recurrent for drwkv
     target_return: float | None = None  # the return every task is conditioned on; None: each dataset's best
-    eval_seed: int = 1_000_000
-    dclaw_eval_noise: float = DCLAW_EVAL_NOISE  # radians of finger reset noise at evaluation (0: the exact task)
     # The published code's score beside ours after every task: one deterministic episode per task (no
     # reset noise), acting by the window re-run, conditioned on the same targets (results.json's
     # published_return_matrix and published_mean_return_all_tasks).
     published_score: bool = True
-    seed: int = 0
-    out: str | None = None
-    num_threads: int = 0
-    progress: bool = True
+    save_every_task: bool = False  # also keep the model after each task (model-after-T<k>.pt); model.pt is the last
 
     def __post_init__(self):
-        check_field_types(self)
-        self.tasks = tuple(self.tasks)
-        self.datasets = tuple(self.datasets)
-        self.betas = tuple(float(b) for b in self.betas)
-        check_learning_settings(self)
+        self.check_shared()
         if self.strategy not in STRATEGIES:
             raise ValueError(f"unknown strategy {self.strategy!r}; choose one of {', '.join(STRATEGIES)}")
         if self.replay_policy not in POLICIES:
@@ -116,8 +79,6 @@ class LifelongConfig:
             raise ValueError(f"tasks must be a non-empty order without repeats, got {self.tasks}")
         if self.datasets and len(self.datasets) != len(self.tasks):
             raise ValueError(f"give one dataset per task: {len(self.tasks)} tasks, {len(self.datasets)} datasets")
-        check_precision(self.precision)
-        check_recipe(self)
         if self.state_carry:
             raise ValueError("state_carry is for single-task training (drwkv.train): lifelong batches mix "
                              "tasks and replayed segments, which have no episode lanes to walk")
@@ -126,21 +87,16 @@ class LifelongConfig:
             raise ValueError(f"no D'Claw valve {', '.join(f'T{t}' for t in unknown)}: the tasks are the valves "
                              f"T{DCLAW_VALVES[0]}..T{DCLAW_VALVES[-1]} (or pass --datasets, one per task)")
         check_at_least(self, 0, "ewc_strength")
-        check_at_least(self, 1, "ewc_batches")
+        check_at_least(self, 1, "ewc_batches", "updates_per_task", "replay_capacity")
         if not 0.0 <= self.replay_fraction < 1.0:
             raise ValueError(f"replay_fraction must be in [0, 1), got {self.replay_fraction}")
-        for name in ("updates_per_task", "batch_size", "eval_episodes", "replay_capacity", "dataset_episodes"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
     @property
     def method(self) -> str:
         """The strategy with its replay policy, e.g. ``replay-per-task-fifo`` or ``finetune``."""
         return f"replay-{self.replay_policy}" if self.strategy == "replay" else self.strategy
 
-    def run_dir(self) -> Path:
-        if self.out:
-            return Path(self.out)
+    def default_output_dir(self) -> Path:
         return Path("runs") / "lifelong" / f"{self.kind}-{self.method}" / f"seed{self.seed}"
 
     def dataset_names(self) -> tuple[str, ...]:
@@ -221,19 +177,19 @@ class LifelongRun:
         c = self.config
         started = time.perf_counter()
         for j in range(len(c.tasks)):
-            result = evaluate(self.trainer.model, self.env_ids[j], self.normalizers[j], c.reward_scale,
-                              self.targets[j], c.eval_episodes, c.eval_seed,
-                              eval_env_kwargs(self.env_ids[j], c.dclaw_eval_noise,
-                                              self.datasets[j].metadata.env_make_kwargs()), c.eval_mode)
+            result = evaluate_model(self.trainer.model, self.env_ids[j], self.normalizers[j], c.reward_scale,
+                                    self.targets[j], c.eval_episodes, c.eval_seed,
+                                    eval_env_kwargs(self.env_ids[j], c.dclaw_eval_noise,
+                                                    self.datasets[j].metadata.env_make_kwargs()), c.eval_mode)
             self.returns[stage, j] = result.return_mean
             if result.successes is None:
                 raise ValueError(f"environment {self.env_ids[j]} reports no success; lifelong scores need it")
             self.success[stage, j] = result.success_rate
             if c.published_score:
-                published = evaluate(self.trainer.model, self.env_ids[j], self.normalizers[j], c.reward_scale,
-                                     self.targets[j], 1, c.eval_seed,
-                                     eval_env_kwargs(self.env_ids[j], 0.0, self.datasets[j].metadata.env_make_kwargs()),
-                                     "window")
+                published = evaluate_model(self.trainer.model, self.env_ids[j], self.normalizers[j], c.reward_scale,
+                                           self.targets[j], 1, c.eval_seed,
+                                           eval_env_kwargs(self.env_ids[j], 0.0,
+                                                           self.datasets[j].metadata.env_make_kwargs()), "window")
                 self.published_returns[stage, j] = published.return_mean
         self.eval_seconds += time.perf_counter() - started
 
@@ -329,7 +285,7 @@ class LifelongRun:
 
     def _run(self) -> dict:
         c, trainer = self.config, self.trainer
-        out = c.run_dir()
+        out = c.output_dir()
         out.mkdir(parents=True, exist_ok=True)
         if (out / CHECKPOINT_NAME).exists():
             self.load(out)
@@ -358,15 +314,28 @@ class LifelongRun:
             if c.progress:
                 print(f"after T{c.tasks[stage]}: J_LRL {j_lrl(self.success[: stage + 1])[-1]:.2f}, "
                       f"success on all tasks {np.nanmean(self.success[stage]):.2f}", file=sys.stderr)
+            if c.save_every_task:
+                trainer.model.save(out / f"model-after-T{c.tasks[stage]}.pt")
             if (signum := pending()) is not None and stage + 1 < len(c.tasks):
                 raise Interrupted(signum, f"after task {stage + 1} of {len(c.tasks)}")
+        self.save_policy(out)
         return self.results()
+
+    def save_policy(self, out: Path) -> None:
+        """model.pt and policy.json, so that ``Policy.load(out, task=k)`` deploys the model on valve k (each
+        task has its own normaliser and target); without ``task`` it acts as on the last task learned."""
+        c = self.config
+        self.trainer.model.save(out / MODEL_FILE)
+        tasks = [{"task": t, "env_id": env_id, "normalizer": normalizer.to_dict(), "target_returns": [target]}
+                 for t, env_id, normalizer, target in zip(c.tasks, self.env_ids, self.normalizers, self.targets)]
+        write_json(out / POLICY_FILE, {**{k: v for k, v in tasks[-1].items() if k != "task"},
+                                       "reward_scale": c.reward_scale, "eval_mode": c.eval_mode, "tasks": tasks})
 
 
 def finished_results(config: LifelongConfig) -> dict | None:
-    """The results of the finished run in ``config.run_dir()`` (every task learned), read without building
+    """The results of the finished run in ``config.output_dir()`` (every task learned), read without building
     anything; ``None`` if there is none there yet. A run with other settings is refused."""
-    out = config.run_dir()
+    out = config.output_dir()
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is an existing file, not a run directory; choose another --out")
     results_path = out / "results.json"
@@ -379,10 +348,10 @@ def finished_results(config: LifelongConfig) -> dict | None:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        config = config_from_args(argv, __doc__.split("\n\n")[0], LifelongConfig, PRESETS)
+        config = parse_config(LifelongConfig, PRESETS, argv, __doc__.split("\n\n")[0], "python -m drwkv.lifelong")
         results = finished_results(config)
         if results is not None:
-            print(f"{config.run_dir()} is a finished run of {len(config.tasks)} tasks; nothing to do",
+            print(f"{config.output_dir()} is a finished run of {len(config.tasks)} tasks; nothing to do",
                   file=sys.stderr)
         else:
             results = LifelongRun(config).run()
@@ -396,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"J_LRL after the last task: {results['j_lrl'][-1]:.3f}; mean success over all tasks: "
           f"{results['mean_success_all_tasks'][-1]:.3f}; FWT {t['fwt']:.3f}, NBT "
           f"{'n/a' if t['nbt'] is None else format(t['nbt'], '.3f')}, AUC {t['auc']:.3f}")
-    print(f"results: {config.run_dir() / 'results.json'}")
+    print(f"results: {config.output_dir() / 'results.json'}")
     return 0
 
 

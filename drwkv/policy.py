@@ -60,9 +60,11 @@ class Policy:
         self.reset()
 
     @classmethod
-    def load(cls, path, target_return: float | None = None, action_low=None, action_high=None) -> "Policy":
-        """From a run directory of ``python -m drwkv.train`` (model.pt + policy.json) or its model.pt.
-        ``target_return``: None takes the run's first evaluation target."""
+    def load(cls, path, target_return: float | None = None, action_low=None, action_high=None,
+             task: int | None = None) -> "Policy":
+        """From a run directory of ``python -m drwkv.train`` or ``drwkv.lifelong`` (model.pt + policy.json)
+        or a model file in it. ``target_return``: None takes the run's first evaluation target. ``task``: for a
+        lifelong run, the valve to act on (its normaliser and target); None = the last task learned."""
         path = Path(path)
         model_path = path / MODEL_FILE if path.is_dir() else path
         policy_path = model_path.parent / POLICY_FILE
@@ -72,12 +74,14 @@ class Policy:
                                         f"and {POLICY_FILE}; for a bare model build Policy(model, ...) directly)")
         model = load_model(model_path)  # ValueError for a corrupt or foreign file
         try:
-            saved = json.loads(policy_path.read_text())
+            saved = _for_task(json.loads(policy_path.read_text()), task, policy_path)
             normalizer = saved["normalizer"]
             mean, std, reward_scale = normalizer["mean"], normalizer["std"], saved["reward_scale"]
             if target_return is None:
                 target_return = saved["target_returns"][0]
             window = model.config.context_len if saved.get("eval_mode") == "window" else None
+        except _NoSuchTask as error:
+            raise ValueError(str(error)) from None
         except (ValueError, KeyError, IndexError, TypeError) as error:
             raise ValueError(f"Policy.load: {policy_path} is not a valid policy file "
                              f"({type(error).__name__}: {error})") from error
@@ -121,6 +125,21 @@ class Policy:
         self._state = self.model.push_action(state, actions)
         self._return, self._t = earned, self._t + 1
         return actions[0].numpy()
+
+
+class _NoSuchTask(Exception):
+    pass
+
+
+def _for_task(saved: dict, task: int | None, path: Path) -> dict:
+    """A lifelong policy file's entry for ``task`` over its top-level (last task's) settings."""
+    if task is None:
+        return saved
+    entries = {entry["task"]: entry for entry in saved.get("tasks", [])}
+    if task not in entries:
+        raise _NoSuchTask(f"Policy.load: {path} has no task {task!r} "
+                          f"(its tasks: {sorted(entries) if entries else 'none: not a lifelong run'})")
+    return {**saved, **entries[task]}
 
 
 def _vector(name: str, value, size: int) -> np.ndarray:

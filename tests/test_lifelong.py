@@ -169,10 +169,30 @@ def test_resume_between_tasks_gives_the_same_result(task_files, tmp_path):
 
 
 def test_cli_reports_errors(tmp_path, capsys):
-    assert lifelong_main(["--tasks", "0", "0", "--out", str(tmp_path)]) == 2
+    assert lifelong_main(["--tasks", "0,0", "--out", str(tmp_path)]) == 2
     assert "without repeats" in capsys.readouterr().err
 
 
 def test_bad_evaluation_noise_is_refused_before_training():
     with pytest.raises(ValueError, match="dclaw_eval_noise"):
         LifelongConfig(dclaw_eval_noise=0.9)
+
+
+def test_a_finished_run_deploys_as_a_policy_on_any_of_its_tasks(task_files, tmp_path):
+    from drwkv.policy import Policy
+
+    out = tmp_path / "run"
+    run = LifelongRun(tiny(task_files, out, save_every_task=True))
+    run.run()
+    assert [p.name for p in sorted(out.glob("model-after-*.pt"))] == ["model-after-T0.pt", "model-after-T1.pt",
+                                                                      "model-after-T2.pt"]
+    last = Policy.load(out)  # the last task's normaliser and target
+    first = Policy.load(out, task=0)
+    assert np.allclose(first.state_mean, run.normalizers[0].mean) and first.target_return == run.targets[0]
+    assert np.allclose(last.state_mean, run.normalizers[-1].mean) and last.target_return == run.targets[-1]
+    obs = np.zeros(first.state_dim, np.float32)
+    assert first.act(obs).shape == (first.act_dim,)
+    early = Policy.load(out / "model-after-T0.pt", task=0)
+    assert early.act(obs).shape == (first.act_dim,)
+    with pytest.raises(ValueError, match="has no task 7"):
+        Policy.load(out, task=7)
