@@ -311,9 +311,10 @@ class LifelongRun:
             self.save(out)
             write_json(out / "results.json", self.results())
             self.plot(out)
-            if c.progress:
-                print(f"after T{c.tasks[stage]}: J_LRL {j_lrl(self.success[: stage + 1])[-1]:.2f}, "
-                      f"success on all tasks {np.nanmean(self.success[stage]):.2f}", file=sys.stderr)
+            # One line per task even without a progress bar: a sweep's trial.log shows how far a trial is.
+            print(f"after T{c.tasks[stage]} ({stage + 1}/{len(c.tasks)}, update {trainer.state.step}): J_LRL "
+                  f"{j_lrl(self.success[: stage + 1])[-1]:.2f}, success on all tasks "
+                  f"{np.nanmean(self.success[stage]):.2f}", file=sys.stderr, flush=True)
             if c.save_every_task:
                 trainer.model.save(out / f"model-after-T{c.tasks[stage]}.pt")
             if (signum := pending()) is not None and stage + 1 < len(c.tasks):
