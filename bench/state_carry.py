@@ -69,7 +69,7 @@ def measure(run_dir: Path, episodes: int) -> dict:
     from drwkv.models import load_model
     from drwkv.training.config import TrainConfig
     from drwkv.training.datasets import open_dataset
-    from drwkv.training.evaluation import eval_env_kwargs, evaluate
+    from drwkv.training.evaluation import eval_env_kwargs, evaluate_model
     from drwkv.training.segments import StateNormalizer
 
     cached = run_dir / "modes.json"
@@ -83,8 +83,8 @@ def measure(run_dir: Path, episodes: int) -> dict:
     normalizer = StateNormalizer.from_dict(policy["normalizer"])
     result = {"summary": json.loads((run_dir / "summary.json").read_text())}
     for mode in MODES:
-        ev = evaluate(model, policy["env_id"], normalizer, policy["reward_scale"], policy["target_returns"][0],
-                      episodes, config.eval_seed, eval_env_kwargs(policy["env_id"], config.dclaw_eval_noise), mode)
+        ev = evaluate_model(model, policy["env_id"], normalizer, policy["reward_scale"], policy["target_returns"][0],
+                            episodes, config.eval_seed, eval_env_kwargs(policy["env_id"], config.dclaw_eval_noise), mode)
         score = None
         if dataset.metadata.ref_min_score is not None and dataset.metadata.ref_max_score is not None:
             score = float(np.mean(dataset.normalized_score(ev.returns)))

@@ -19,11 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from drwkv.datasets import TrajectoryDataset
+from drwkv.flags import parse_config
 from drwkv.training.assembly import assemble_run
-from drwkv.training.config import CORL_TARGET_RETURNS, TrainConfig, config_from_args
-from drwkv.training.evaluation import EvalResult, eval_env_kwargs, evaluate, resolve_eval_mode
+from drwkv.training.config import CORL_TARGET_RETURNS, PRESETS, TrainConfig
+from drwkv.training.evaluation import EvalResult, eval_env_kwargs, evaluate_model, resolve_eval_mode
 from drwkv.training.interrupts import Interrupted
-from drwkv.training.run_dir import CsvLog, check_resumable, config_defaults, finite_or_none, plot_curves, write_json
+from drwkv.training.resume import check_resumable, config_defaults
+from drwkv.training.run_files import CsvLog, finite_or_none, plot_training_curves, write_json
 from drwkv.training.segments import StateNormalizer
 from drwkv.training.trainer import CHECKPOINT_NAME, Trainer
 
@@ -50,7 +52,7 @@ def default_targets(config: TrainConfig, dataset: TrajectoryDataset) -> tuple[fl
 
 
 def prepare(config: TrainConfig) -> Run:
-    parts = assemble_run(config, [config.dataset], "global" if config.normalize_states else "none")
+    parts = assemble_run(config, [config.dataset], "global" if config.normalize_states else "none", config.env_id)
     dataset = parts.datasets[0]
     return Run(config, dataset, parts.normalizers[0], default_targets(config, dataset), parts.trainer)
 
@@ -88,7 +90,7 @@ def finished_summary(out: Path, config: TrainConfig) -> dict | None:
 
 def run(config: TrainConfig) -> dict:
     """Trains (or resumes) the run described by ``config`` and returns its summary."""
-    out = config.run_dir()
+    out = config.output_dir()
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is an existing file, not a run directory; choose another --out")
     if (summary := finished_summary(out, config)) is not None:
@@ -130,10 +132,10 @@ def run(config: TrainConfig) -> dict:
     def evaluate_all(step: int) -> list[dict]:
         rows = []
         for target in run_.target_returns:
-            result = evaluate(trainer.model, dataset.metadata.env_id, run_.normalizer, config.reward_scale,
-                              target, config.eval_episodes, config.eval_seed,
-                              eval_env_kwargs(dataset.metadata.env_id, config.dclaw_eval_noise,
-                                              dataset.metadata.env_make_kwargs()), config.eval_mode)
+            result = evaluate_model(trainer.model, dataset.metadata.env_id, run_.normalizer, config.reward_scale,
+                                    target, config.eval_episodes, config.eval_seed,
+                                    eval_env_kwargs(dataset.metadata.env_id, config.dclaw_eval_noise,
+                                                    dataset.metadata.env_make_kwargs()), config.eval_mode)
             row = _eval_row(step, result, dataset)
             policy_time[0] += result.policy_seconds
             policy_time[1] += result.policy_calls
@@ -143,7 +145,7 @@ def run(config: TrainConfig) -> dict:
                 for key in ("return_mean", "normalized_score", "success_rate"):
                     if row[key] is not None:
                         writer.add_scalar(f"eval/{key}/target_{target:g}", row[key], step)
-        plot_curves(train_log, eval_log, out / "curves.png", f"{config.kind} on {dataset.metadata.name}")
+        plot_training_curves(train_log, eval_log, out / "curves.png", f"{config.kind} on {dataset.metadata.name}")
         return rows
 
     start = time.perf_counter()
@@ -192,7 +194,7 @@ def run(config: TrainConfig) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        config = config_from_args(argv, description=__doc__.split("\n\n")[0])
+        config = parse_config(TrainConfig, PRESETS, argv, __doc__.split("\n\n")[0], "python -m drwkv.train")
         summary = run(config)
     except Interrupted as stop:
         print(stop.report("drwkv.train", argv), file=sys.stderr)

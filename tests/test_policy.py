@@ -62,8 +62,8 @@ def test_policy_acts_in_a_dclaw_episode_as_the_evaluator_does(kind, tmp_path, mo
 
     recorded = Recording(gym.make(env_id, **env_kwargs))
     monkeypatch.setattr(evaluation, "_envs", lambda env_id, count, kwargs: [recorded])
-    result = evaluation.evaluate(model, env_id, StateNormalizer.from_dict(normalizer), REWARD_SCALE, TARGET,
-                                 episodes=1, seed=7, env_kwargs=env_kwargs)
+    result = evaluation.evaluate_model(model, env_id, StateNormalizer.from_dict(normalizer), REWARD_SCALE, TARGET,
+                                       episodes=1, seed=7, env_kwargs=env_kwargs)
 
     policy = Policy.load(tmp_path / "run", action_low=probe.action_space.low, action_high=probe.action_space.high)
     assert policy.target_return == TARGET  # the run's first evaluation target

@@ -20,7 +20,7 @@ from drwkv.lifelong import LifelongRun
 from drwkv.lifelong import main as lifelong_main
 from drwkv.train import main as train_main
 from drwkv.training.interrupts import Interrupted
-from drwkv.training.run_dir import CsvLog, plot_curves
+from drwkv.training.run_files import CsvLog, plot_training_curves
 from drwkv.training.trainer import CheckpointError, Trainer
 
 
@@ -134,7 +134,8 @@ def test_rerunning_a_finished_lifelong_run_builds_nothing(task_files, tmp_path, 
     LifelongRun(config).run()
     results = (tmp_path / "run" / "results.json").read_bytes()
     monkeypatch.setattr("drwkv.lifelong.LifelongRun.__init__", lambda *a: pytest.fail("built a run"))
-    argv = ["--tasks", *map(str, TASKS), "--datasets", *task_files, "--kind", "dt", "--embed-dim", "16",
+    argv = ["--tasks", ",".join(map(str, TASKS)), "--datasets", ",".join(task_files), "--kind", "dt",
+            "--embed-dim", "16",
             "--n-layers", "1", "--head-size", "8", "--updates-per-task", "3", "--batch-size", "6",
             "--warmup-steps", "2", "--eval-episodes", "2", "--replay-capacity", "50", "--out",
             str(tmp_path / "run"), "--no-progress"]
@@ -156,7 +157,7 @@ def test_out_that_is_a_file_is_a_one_line_error(dataset_file, tmp_path, capsys):
 
 def test_lifelong_checks_every_task_before_building_any(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("DRWKV_CACHE", str(tmp_path / "cache"))
-    assert lifelong_main(["--tasks", "0", "99", "--out", str(tmp_path / "run"), "--no-progress"]) == 2
+    assert lifelong_main(["--tasks", "0,99", "--out", str(tmp_path / "run"), "--no-progress"]) == 2
     assert "no D'Claw valve T99: the tasks are the valves T0..T9" in capsys.readouterr().err
     assert not (tmp_path / "cache").exists() and not (tmp_path / "run").exists()
 
@@ -211,7 +212,7 @@ def test_curves_show_the_success_rate_where_there_is_one(tmp_path, monkeypatch):
             eval_log.append({"step": step, "target_return": 10.0, "return_mean": 1.0, "return_std": 0.1,
                              "normalized_score": None, "normalized_std": None, "success_rate": success,
                              "episodes": 4})
-        plot_curves(train_log, eval_log, tmp_path / name, "t")
+        plot_training_curves(train_log, eval_log, tmp_path / name, "t")
     assert len(figures["without.png"].axes) == 2
     axes = figures["with.png"].axes
     assert len(axes) == 3 and axes[2].get_ylabel() == "success rate"
@@ -307,7 +308,7 @@ def test_a_saved_lifelong_run_resumes_after_its_second_task(saved_run, commit, c
 def test_a_saved_sweep_of_the_lifelong_recipe_is_the_same_sweep(saved_run, commit):
     from drwkv.sweep.commands import get_command
     from drwkv.sweep.spec import check_same_sweep, expand, identity, load_spec
-    from drwkv.training.run_dir import config_defaults
+    from drwkv.training.resume import config_defaults
 
     _, copy = saved_run
     out = copy(commit, "sweep")

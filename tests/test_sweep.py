@@ -131,8 +131,8 @@ def test_an_out_holding_another_sweep_is_refused(dataset_file, tmp_path, capsys)
 
 
 def _fake_finished(trial, score: float) -> None:
-    trial.run_dir.mkdir(parents=True, exist_ok=True)
-    (trial.run_dir / "summary.json").write_text(json.dumps(
+    trial.output_dir.mkdir(parents=True, exist_ok=True)
+    (trial.output_dir / "summary.json").write_text(json.dumps(
         {"normalized_score": score, "success_rate": 0.5, "eval_return_mean": 10 * score, "wall_time_s": 1.0}))
 
 
@@ -143,10 +143,10 @@ def test_finished_trials_are_not_run_again_and_summaries_average_the_seeds(datas
     scores = {"kind=dt/seed=0": 1.0, "kind=dt/seed=1": 3.0, "kind=drwkv6/seed=0": 5.0, "kind=drwkv6/seed=1": 5.0}
     for trial in trials:
         _fake_finished(trial, scores[trial.name])
-    stamps = {t.name: (t.run_dir / "summary.json").stat().st_mtime_ns for t in trials}
+    stamps = {t.name: (t.output_dir / "summary.json").stat().st_mtime_ns for t in trials}
     assert main(argv) == 0  # nothing to train: Ray is not even started
-    assert {t.name: (t.run_dir / "summary.json").stat().st_mtime_ns for t in trials} == stamps
-    assert not any((t.run_dir / "checkpoint.pt").exists() for t in trials)
+    assert {t.name: (t.output_dir / "summary.json").stat().st_mtime_ns for t in trials} == stamps
+    assert not any((t.output_dir / "checkpoint.pt").exists() for t in trials)
     rows = read_rows(out)
     assert [(r["kind"], r["seed"], r["status"], r["normalized_score"]) for r in rows] == [
         ("dt", "0", "done", "1.0"), ("drwkv6", "0", "done", "5.0"), ("dt", "1", "done", "3.0"),
@@ -217,6 +217,7 @@ class TestLocalRay:
         log = (Path(bad["run_dir"]) / "trial.log").read_text()
         assert log.count("--- ") == 2 and "Traceback" in log  # two attempts, each with its error
         assert "failed after 2 attempts" in capsys.readouterr().err
+        assert f"- `{bad['run_dir']}`: {bad['error']}" in (out / "summary.md").read_text()  # the grid went on
 
 
 @pytest.mark.slow
@@ -274,12 +275,12 @@ def test_a_fresh_machine_reruns_no_committed_lifelong_trial(tmp_path, capsys):
     command = get_command("lifelong")
     trials = trials_of(argv, out)
     for trial in trials:
-        trial.run_dir.mkdir(parents=True)
-        (trial.run_dir / "results.json").write_text(json.dumps({
+        trial.output_dir.mkdir(parents=True)
+        (trial.output_dir / "results.json").write_text(json.dumps({
             "task_order": [0, 1], "stages_done": 2, "score_matrix": [[1.0, 2.0], [3.0, 4.0]],
             "mean_success_all_tasks": [0.5, 0.75], "j_lrl": [1.0, 0.75], "train_time_s": 60.0, "eval_time_s": 6.0,
             "transfer": {"fwt": 0.9, "nbt": 0.1, "auc": 0.8}, "published_mean_return_all_tasks": [10.0, 12.0]}))
-    assert all(command.finished(t.run_dir) for t in trials)
+    assert all(command.finished(t.output_dir) for t in trials)
     assert main(argv) == 0
     assert not (tmp_path / "empty-cache").exists()  # nothing was built
     rows = read_rows(out)
@@ -309,7 +310,7 @@ def test_a_sweep_written_before_a_setting_existed_still_resumes(dataset_file, tm
         del settings["eval_at"]  # as if written by a version without this field (its default: ())
     (out).mkdir(parents=True)
     (out / "sweep.json").write_text(json.dumps(older))
-    from drwkv.training.run_dir import config_defaults
+    from drwkv.training.resume import config_defaults
 
     check_same_sweep(out, current, config_defaults(TRAIN.config_cls))  # accepted
     changed = trials_of(["train", "--out", str(out), *tiny(dataset_file, seed=[0, 1], eval_at=[5])], out)

@@ -183,16 +183,16 @@ def test_every_kind_trains_and_evaluates_recurrently(dataset_file, tmp_path, kin
 
 def test_dclaw_evaluation_noise_turns_one_repeated_episode_into_a_rate():
     from drwkv.models import make_model
-    from drwkv.training.evaluation import eval_env_kwargs, evaluate
+    from drwkv.training.evaluation import eval_env_kwargs, evaluate_model
 
     torch.manual_seed(0)
     model = make_model("drwkv6", 21, 9, embed_dim=16, n_layers=1, head_size=8, context_len=5, max_ep_len=64)
     norm = StateNormalizer(np.zeros(21, np.float32), np.ones(21, np.float32))
     env = "drwkv/DClawTurnFixed-T0-v1"
     assert eval_env_kwargs("Hopper-v5", 0.1) == {} and eval_env_kwargs(env, 0.0) == {}
-    exact = evaluate(model, env, norm, 0.01, 100.0, episodes=4, seed=0, env_kwargs=eval_env_kwargs(env, 0.0))
-    noisy = evaluate(model, env, norm, 0.01, 100.0, episodes=4, seed=0, env_kwargs=eval_env_kwargs(env, 0.1))
-    again = evaluate(model, env, norm, 0.01, 100.0, episodes=4, seed=0, env_kwargs=eval_env_kwargs(env, 0.1))
+    exact = evaluate_model(model, env, norm, 0.01, 100.0, episodes=4, seed=0, env_kwargs=eval_env_kwargs(env, 0.0))
+    noisy = evaluate_model(model, env, norm, 0.01, 100.0, episodes=4, seed=0, env_kwargs=eval_env_kwargs(env, 0.1))
+    again = evaluate_model(model, env, norm, 0.01, 100.0, episodes=4, seed=0, env_kwargs=eval_env_kwargs(env, 0.1))
     assert np.ptp(exact.returns) == 0  # the exact fixed task: four copies of one episode
     assert np.ptp(noisy.returns) > 0  # noisy resets: four different episodes
     np.testing.assert_array_equal(noisy.returns, again.returns)  # and still seeded

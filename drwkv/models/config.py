@@ -1,7 +1,8 @@
-"""The configuration of a decision model: one dataclass shared by every kind, saved with the weights."""
+"""The configuration of a decision model: its architecture (the part a run sets), and the full config saved
+with the weights, one dataclass shared by every kind."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 
 KINDS = ("dt", "drwkv4", "drwkv5", "drwkv6")
 WKV_IMPLS = ("ops", "reference")
@@ -11,37 +12,47 @@ INITS = ("rwkv-lm", "published")
 
 
 @dataclass
-class ModelConfig:
-    """Everything needed to rebuild a model. Defaults follow CORL's Decision Transformer.
+class ArchitectureConfig:
+    """Model: the architecture a run chooses.
 
-    Fields a kind does not use are ignored by it (``n_heads`` is DT's, ``head_size`` and the LoRA
-    ranks are RWKV's), so one config type serves all kinds and ``load_model`` needs no per-kind logic.
+    A part of every run config, and the base of ``ModelConfig``. Every field but ``kind`` is a keyword of ``drwkv.models.make_model`` (``model_settings()``). Fields a
+    kind does not use are ignored by it (``n_heads`` is DT's, ``head_size`` RWKV's). Defaults follow CORL's
+    Decision Transformer.
     """
 
-    kind: str
-    state_dim: int
-    act_dim: int
-    embed_dim: int = 128
-    n_layers: int = 3
-    dropout: float = 0.1  # embedding dropout, and DT's attention and residual dropout, as in CORL
+    kind: str = "drwkv6"  # the model: dt (Decision Transformer), drwkv4, drwkv5 or drwkv6 (Decision-RWKV)
+    embed_dim: int = 128  # C: the width of every token and block
+    n_layers: int = 3  # blocks (attention or RWKV layers)
+    n_heads: int = 1  # DT attention heads
+    head_size: int = 64  # RWKV v5/v6: channels per WKV head, H = embed_dim // head_size
+    dropout: float = 0.1  # embedding dropout, and DT's attention and residual dropout (CORL)
     # Dropout on the RWKV blocks' residual branches; None = ``dropout`` (CORL's 0.1). The published
     # Decision-RWKV code and RWKV-LM use none (the paper preset sets 0). DT's blocks use ``dropout``.
     rwkv_dropout: float | None = None
-    max_ep_len: int = 1000  # rows of the timestep embedding; later timesteps use the last row
-    context_len: int = 20  # K, the number of steps a training sample holds (DT's default window)
-    max_action: float = 1.0  # the tanh head's output is scaled by this
-    # Decision Transformer
-    n_heads: int = 1
-    # Decision-RWKV
-    head_size: int = 64  # v5/v6: channels per WKV head, H = embed_dim // head_size
-    ffn_dim: int | None = None  # channel-mix hidden size; None = ffn_ratio * C
-    # Channel-mix hidden size as a multiple of C; None = 4 (v4) or RWKV-LM's 3.5 rounded down to 32
+    # RWKV channel-mix hidden size as a multiple of C; None = 4 (v4) or RWKV-LM's 3.5 rounded down to 32
     # (v5, v6). The published Decision-RWKV code used 4 for every version (the paper preset).
     ffn_ratio: float | None = None
+    context_len: int = 20  # K: steps per training segment (3K tokens)
+    max_ep_len: int = 1000  # rows of the timestep embedding; later timesteps use the last row
+    init: str = "rwkv-lm"  # RWKV weight init: rwkv-lm, or published (the published Decision-RWKV code's)
+
+    def model_settings(self) -> dict:
+        """The keyword arguments of ``make_model`` (every field but ``kind``)."""
+        return {f.name: getattr(self, f.name) for f in fields(ArchitectureConfig) if f.name != "kind"}
+
+
+@dataclass
+class ModelConfig(ArchitectureConfig):
+    """Everything needed to rebuild a model: its architecture, its data's sizes and the internals no run
+    sets. Saved with the weights, so ``load_model`` needs no per-kind logic."""
+
+    state_dim: int = field(kw_only=True)  # observation size
+    act_dim: int = field(kw_only=True)  # action size
+    max_action: float = 1.0  # the tanh head's output is scaled by this
+    ffn_dim: int | None = None  # channel-mix hidden size; None = ffn_ratio * C
     mix_lora_rank: int = 32  # v6: rank of the data-dependent token shift
     decay_lora_rank: int = 64  # v6: rank of the data-dependent decay
     wkv_impl: str = "ops"  # "ops" (C++ kernels) or "reference" (per-token PyTorch loops, slow)
-    init: str = "rwkv-lm"  # INITS; the RWKV kinds only (DT starts as CORL's)
 
     def __post_init__(self):
         if self.kind not in KINDS:

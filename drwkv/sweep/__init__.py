@@ -4,8 +4,9 @@
     python -m drwkv.sweep lifelong --config lifelong --out runs/lifelong-grid      # a packaged recipe
     python -m drwkv.sweep train --config my-spec.json --out DIR --address ray://head:10001
 
-Every flag of the run command takes one or more values; the grid is the product of the lists (a tuple
-setting takes comma-separated items per value: ``--tasks 0,1,2 3,4,5`` is two task orders). A trial is
+Every flag of the run command takes one or more values, each written as the run command takes it
+(drwkv.flags), and the grid is the product of the lists: ``--tasks 0,1,2 3,4,5`` is two task orders,
+``--normalize-states --no-normalize-states`` both booleans. A trial is
 one ordinary run directory of the run command, under ``DIR``; its log goes to ``trial.log`` there.
 Re-running the same command skips finished trials and resumes interrupted ones from their checkpoints.
 

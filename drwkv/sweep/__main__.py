@@ -6,50 +6,16 @@ import shlex
 import signal
 import sys
 import time
-import typing
 from pathlib import Path
 
-from drwkv.training.run_dir import config_defaults
+from drwkv.flags import add_field_flags
+from drwkv.training.resume import config_defaults
 from drwkv.sweep.commands import COMMAND_NAMES, Command, build_datasets, get_command
-from drwkv.sweep.spec import (SWEEP_OWNED, SweepSpec, check_same_sweep, expand, field_hints, identity,
-                              load_spec, read_commit, recipe_names, source_commit, write_identity)
+from drwkv.sweep.spec import (SWEEP_OWNED, SweepSpec, check_same_sweep, expand, identity, load_spec, read_commit,
+                              recipe_names, source_commit, write_identity)
 
 # Measured on the 16-trial D'Claw throughput grid (drwkv/configs/dclaw-throughput.json): see the docs.
 DEFAULT_CPUS_PER_TRIAL = 1
-
-
-def _parse_bool(text: str) -> bool:
-    lowered = text.lower()
-    if lowered in ("1", "true", "yes", "on"):
-        return True
-    if lowered in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
-
-
-def _tuple_of(item: type):
-    def parse(text: str) -> tuple:
-        return tuple(item(part) for part in text.split(",") if part.strip())
-
-    parse.__name__ = f"comma-separated {item.__name__}s"
-    return parse
-
-
-def _add_field_flag(parser: argparse.ArgumentParser, name: str, hint) -> None:
-    flag, dest = "--" + name.replace("_", "-"), f"field:{name}"
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if hint is bool:
-        parser.add_argument(flag, dest=dest, type=_parse_bool, nargs="*", metavar="BOOL", default=argparse.SUPPRESS,
-                            help="one or more of true/false (no value: true)")
-        parser.add_argument("--no-" + flag[2:], dest=dest, action="store_const", const=[False],
-                            default=argparse.SUPPRESS)
-    elif origin is tuple:
-        parser.add_argument(flag, dest=dest, type=_tuple_of(args[0] if args else float), nargs="+",
-                            metavar="A,B,..", default=argparse.SUPPRESS, help="one or more comma-separated lists")
-    else:
-        base = next((a for a in args if a is not type(None)), hint) if args else hint
-        parser.add_argument(flag, dest=dest, type=base, nargs="+", metavar=base.__name__.upper(),
-                            default=argparse.SUPPRESS)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,10 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
         group.add_argument("--report-only", action="store_true",
                            help="train nothing: write results.csv / summary.md from the trials already in --out")
         group.add_argument("--quiet", action="store_true", help="no live progress display")
-        fields = sub.add_argument_group(f"drwkv.{name} settings (each takes one or more values)")
-        for field_name, hint in field_hints(command.config_cls).items():
-            if field_name not in SWEEP_OWNED:
-                _add_field_flag(fields, field_name, hint)
+        add_field_flags(sub, command.config_cls, several=True, skip=SWEEP_OWNED, dest_prefix="field:")
     return parser
 
 
@@ -114,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.report_only:
         from drwkv.sweep.schedule import Outcome
 
-        outcomes = {t.name: Outcome("done" if command.finished(t.run_dir) else "pending") for t in trials}
+        outcomes = {t.name: Outcome("done" if command.finished(t.output_dir) else "pending") for t in trials}
         stopped_by = None
     else:
         previous = read_commit(out)
@@ -128,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{args.cpus_per_trial} CPU(s) per trial", file=sys.stderr)
         from drwkv.sweep.schedule import run_trials
 
-        unfinished = [t for t in trials if not command.finished(t.run_dir)]
+        unfinished = [t for t in trials if not command.finished(t.output_dir)]
         def write_report(outcomes, capacity: int) -> None:
             rows = report.result_rows(command, trials, outcomes)
             report.write_results_csv(out / "results.csv", rows)

@@ -20,10 +20,10 @@ def result_rows(command: Command, trials: list[Trial], outcomes: dict[str, Any])
     rows = []
     for trial in trials:
         outcome = outcomes[trial.name]
-        metrics = command.metrics(trial.run_dir) if outcome.status == "done" else {}
+        metrics = command.metrics(trial.output_dir) if outcome.status == "done" else {}
         rows.append({**{k: _cell_value(v) for k, v in trial.swept.items()}, "status": outcome.status,
                      **{m: metrics.get(m) for m in command.columns}, "error": outcome.error,
-                     "run_dir": str(trial.run_dir)})
+                     "run_dir": str(trial.output_dir)})
     return rows
 
 
@@ -104,6 +104,9 @@ def write_summary(out: Path, command: Command, axes: list[str], rows: list[dict[
                     else "; n = trials done.") + " Per-trial figures and states: results.csv.")
     lines.append("")
     lines.append(progress_line(rows, capacity))
+    failed = [r for r in rows if r["status"] == "failed"]
+    if failed:  # the rest of the grid went on; these need a look (their trial.log has the traceback)
+        lines += ["", "Failed trials:"] + [f"- `{r['run_dir']}`: {r['error']}" for r in failed]
     lines.append("")
     lines.append("| " + " | ".join(keys + ["n"] + shown) + " |")
     lines.append("|" + "---|" * (len(keys) + 1 + len(shown)))

@@ -79,7 +79,7 @@ def run_trials(command: Command, trials: list[Trial], *, address: str | None = N
 
     ``on_change(outcomes, capacity)`` is called whenever a trial starts or ends (the sweep rewrites its
     summary there, so the grid's state can be read, and committed, while it runs)."""
-    outcomes = {t.name: Outcome("done" if command.finished(t.run_dir) else "pending") for t in trials}
+    outcomes = {t.name: Outcome("done" if command.finished(t.output_dir) else "pending") for t in trials}
     todo = collections.deque(t for t in trials if outcomes[t.name].status == "pending")
     if not todo:
         return outcomes, None
@@ -159,6 +159,6 @@ def run_trials(command: Command, trials: list[Trial], *, address: str | None = N
             if ours:
                 ray.shutdown()
     for trial in trials:  # a trial cancelled just as it finished counts as done
-        if outcomes[trial.name].status == "interrupted" and command.finished(trial.run_dir):
+        if outcomes[trial.name].status == "interrupted" and command.finished(trial.output_dir):
             outcomes[trial.name].status = "done"
     return outcomes, stop.signal

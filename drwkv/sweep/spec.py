@@ -27,12 +27,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from drwkv.flags import field_hints, flag
 from drwkv.sweep.commands import Command
+from drwkv.training.resume import SESSION_SETTINGS
 
 SPEC_KEYS = ("command", "description", "preset", "settings", "grid", "cases", "run_dir")
 RECIPE_DIR = Path(__file__).resolve().parent.parent / "configs"
-# Settings that may differ between two sessions of the same sweep (as between two sessions of one run).
-SESSION_SETTINGS = frozenset({"progress", "tensorboard", "num_threads", "cache_dir", "out"})
 # The settings a sweep fixes itself: each trial's directory, and its threads (from --cpus-per-trial).
 SWEEP_OWNED = frozenset({"out"})
 
@@ -73,20 +73,11 @@ class Trial:
     config: Any  # the run config (TrainConfig / LifelongConfig), out = its run directory
 
     @property
-    def run_dir(self) -> Path:
+    def output_dir(self) -> Path:
         return Path(self.config.out)
 
 
-def flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
-
-
 # --- values ------------------------------------------------------------------------------------------
-def field_hints(config_cls: type) -> dict[str, Any]:
-    hints = typing.get_type_hints(config_cls)
-    return {f.name: hints[f.name] for f in dataclasses.fields(config_cls)}
-
-
 def as_field_value(hint: Any, value: Any) -> Any:
     """A JSON list for a tuple setting becomes a tuple; everything else is checked by the config itself."""
     if typing.get_origin(hint) is tuple and isinstance(value, list):

@@ -7,7 +7,7 @@ single-task run is the one-dataset case; lifelong learning passes one dataset pe
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, Sequence
+from typing import Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -15,38 +15,14 @@ import torch
 
 from drwkv.datasets import TrajectoryDataset
 from drwkv.models import make_model
-from drwkv.training.config import model_kwargs
+from drwkv.training.config import SharedConfig
 from drwkv.training.datasets import open_dataset
 from drwkv.training.segments import SegmentSampler, StateNormalizer
 from drwkv.training.trainer import Trainer
 
-# "global": one normaliser fitted on all datasets together; "per-task": one per dataset; "none": identity.
+# How states are normalised: "global", one normaliser fitted on all datasets together; "per-task", one per
+# dataset; "none", the identity.
 NORMALIZATIONS = ("global", "per-task", "none")
-
-
-class RunSettings(Protocol):
-    """The settings ``assemble_run`` reads; ``TrainConfig`` and ``LifelongConfig`` both have them."""
-
-    cache_dir: str | None
-    dataset_episodes: int
-    dataset_steps: int | None
-    num_threads: int
-    kind: str
-    context_len: int
-    max_ep_len: int
-    reward_scale: float
-    batch_size: int
-    learning_rate: float
-    weight_decay: float
-    betas: tuple[float, float]
-    warmup_steps: int
-    grad_clip: float
-    precision: str
-    seed: int
-    loss_normalization: str
-    weight_decay_scope: str
-    state_carry: bool
-    progress: bool
 
 
 @dataclass
@@ -102,15 +78,16 @@ def fit_normalizers(datasets: Sequence[TrajectoryDataset], normalization: str) -
     return [shared] * len(datasets)
 
 
-def assemble_run(config: RunSettings, dataset_names: Sequence[str],
-                 normalization: str = "global") -> AssembledRun:
-    """Threads, datasets, normalisers, samplers, seed, model and trainer, in that order.
+def assemble_run(config: SharedConfig, dataset_names: Sequence[str], normalization: str = "global",
+                 env_id: str | None = None) -> AssembledRun:
+    """Threads, datasets, normalisers, samplers, seed, model and trainer, in that order (``env_id``: the
+    environment of dataset files that name none, see ``open_dataset``).
 
     The trainer's own sampler is the first dataset's; lifelong learning hands it other batches.
     """
     if config.num_threads:
         torch.set_num_threads(config.num_threads)
-    datasets = [open_dataset(name, config.cache_dir, config.dataset_episodes, getattr(config, "env_id", None),
+    datasets = [open_dataset(name, config.cache_dir, config.dataset_episodes, env_id,
                              progress=config.progress, steps=config.dataset_steps) for name in dataset_names]
     for dataset in datasets:
         check_env_matches(dataset)
@@ -122,7 +99,7 @@ def assemble_run(config: RunSettings, dataset_names: Sequence[str],
                                max_timestep=config.max_ep_len - 1) for d, n in zip(datasets, normalizers)]
     obs_dim, act_dim = dims.pop()
     torch.manual_seed(config.seed)
-    model = make_model(config.kind, obs_dim, act_dim, **model_kwargs(config))
+    model = make_model(config.kind, obs_dim, act_dim, **config.model_settings())
     trainer = Trainer(model, samplers[0], batch_size=config.batch_size, learning_rate=config.learning_rate,
                       weight_decay=config.weight_decay, betas=config.betas, warmup_steps=config.warmup_steps,
                       grad_clip=config.grad_clip, seed=config.seed, precision=config.precision,

@@ -1,57 +1,68 @@
-"""The typed configuration of a single-task training run, its presets, and its command line.
+"""The typed configuration of a run: its parts, the single-task ``TrainConfig`` and its presets.
 
-One dataclass holds every setting (CORL style). A run's settings come, later overriding earlier, from:
-the dataclass defaults, a named preset (``--preset``), a JSON config file (``--config``), and
-command-line flags (``--updates 500``). The resolved config is written to the run directory, so a run
-is fully described by its ``config.json``.
+A run config is composed of parts by dataclass inheritance, each part declared once:
+
+- ``DataConfig``: how named datasets are built;
+- ``ArchitectureConfig`` (drwkv.models.config, also the base of the model's own ``ModelConfig``): the model;
+- ``OptimConfig``: batches, optimiser and loss;
+- ``EvalConfig``: rollout evaluation;
+- ``RunConfig``: seed, run directory, threads and progress.
+
+``SharedConfig`` is all of them; ``TrainConfig`` and ``LifelongConfig`` (drwkv.lifelong) add only their own
+fields. Inheritance keeps ``dataclasses.asdict`` flat, one key per field, so the config.json of a run, the
+config in a lifelong checkpoint and a sweep.json compare key by key whichever version wrote them. Where a
+command's defaults differ from a part's, the command's ``@with_defaults(...)`` table says so; the field
+itself is still declared once, in its part.
+
+A run's settings come, later overriding earlier, from: the defaults, a named preset (``--preset``), a JSON
+config file (``--config``) and flags (``--updates 500``; drwkv.flags). The resolved config is written to the
+run directory, so a run is fully described by its ``config.json``.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import math
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from drwkv.flags import load_config_file, parse_config  # noqa: F401  (load_config_file: for callers)
 from drwkv.mixed_precision import check_precision
-from drwkv.models.config import KINDS
+from drwkv.models.config import KINDS, ArchitectureConfig, ModelConfig
 from drwkv.models.decision import WEIGHT_DECAY_SCOPES
 
-
 # Evaluation reset noise on the D'Claw fingers (drwkv_envs.dclaw's reset_noise_scale, which allows 0-0.5 rad):
-# the fixed task is deterministic, so without it a success "rate" is 0 or 1. Shared with LifelongConfig.
+# the fixed task is deterministic, so without it a success "rate" is 0 or 1.
 DCLAW_EVAL_NOISE = 0.1
-
-
-def check_dclaw_eval_noise(value: float) -> None:
-    """At config time, not at the first evaluation after training."""
-    if not 0.0 <= value <= 0.5:
-        raise ValueError(f"dclaw_eval_noise must be in [0, 0.5] radians, got {value}")
-
-
 LOSS_NORMALIZATIONS = ("real-steps", "all-slots")
 
 
-def check_recipe(config) -> None:
-    """The recipe fields TrainConfig and LifelongConfig share: one clear error per bad value."""
-    from drwkv.training.evaluation import resolve_eval_mode
+def with_defaults(**defaults: Any):
+    """Makes the dataclass ``cls`` with other defaults for some of the fields it inherits from its parts:
+    the command's defaults table. The field stays declared once, with its type and comment, in its part."""
+    def make(cls: type) -> type:
+        inherited: dict[str, dataclasses.Field] = {}
+        for base in reversed(cls.__mro__[1:]):
+            inherited.update(getattr(base, "__dataclass_fields__", {}))
+        own = dict(cls.__dict__.get("__annotations__", {}))
+        for name, value in defaults.items():
+            if name not in inherited:
+                raise TypeError(f"{cls.__name__}: {name!r} is not a field of its parts")
+            if name in own:
+                raise TypeError(f"{cls.__name__}: {name!r} is its own field; give its default there")
+            setattr(cls, name, value)
+        # An inherited field named again in a subclass keeps its place in the field order.
+        cls.__annotations__ = {**{name: inherited[name].type for name in defaults}, **own}
+        cls.command_defaults = dict(defaults)
+        return dataclass(cls)
 
-    if config.loss_normalization not in LOSS_NORMALIZATIONS:
-        raise ValueError(f"loss_normalization must be one of {LOSS_NORMALIZATIONS}, got {config.loss_normalization!r}")
-    if config.weight_decay_scope not in WEIGHT_DECAY_SCOPES:
-        raise ValueError(f"weight_decay_scope must be one of {WEIGHT_DECAY_SCOPES}, got {config.weight_decay_scope!r}")
-    resolve_eval_mode(config.kind, config.eval_mode)
-    if config.state_carry and config.kind == "dt":
-        raise ValueError("state_carry needs a recurrent model: 'dt' trains on independent K-step windows and has "
-                         "no state to carry across segments; use a drwkv kind")
+    return make
 
 
-# --- start-up validation shared by the single-task and lifelong configs ---------------------------------
+# --- start-up validation -------------------------------------------------------------------------------
 # Every value is checked when the config is made, so a bad one fails in the first second, not after the
-# dataset build or the whole training run (a NaN target return used to surface only in the env).
+# dataset build or the whole training run.
 def check_field_types(config) -> None:
     """Each field holds its annotated type (a JSON config file can hold anything); numbers are finite."""
     hints = typing.get_type_hints(type(config))
@@ -85,99 +96,165 @@ def _check_scalar(name: str, value: Any, kind: type) -> None:
         raise ValueError(f"{name} must be {'a' if kind is not int else 'an'} {kind.__name__}, got {value!r}")
 
 
+def as_tuples(config) -> None:
+    """Tuple fields given as lists (JSON) become tuples; the items of a float tuple become floats."""
+    hints = typing.get_type_hints(type(config))
+    for f in dataclasses.fields(config):
+        if typing.get_origin(hints[f.name]) is tuple:
+            floats = float in typing.get_args(hints[f.name])
+            setattr(config, f.name, tuple(float(v) if floats else v for v in getattr(config, f.name)))
+
+
 def check_at_least(config, minimum: int | float, *names: str) -> None:
     for name in names:
         if getattr(config, name) < minimum:
             raise ValueError(f"{name} must be >= {minimum}, got {getattr(config, name)}")
 
 
-def check_learning_settings(config) -> None:
-    """Model sizes (by building the model's own config), optimiser, evaluation and run settings."""
-    from drwkv.models.config import ModelConfig
+def check_dclaw_eval_noise(value: float) -> None:
+    if not 0.0 <= value <= 0.5:
+        raise ValueError(f"dclaw_eval_noise must be in [0, 0.5] radians, got {value}")
 
+
+def check_architecture(config: ArchitectureConfig) -> None:
+    """The sizes, and what the model's own config checks (divisibility of heads, dropout range, init)."""
     if config.kind not in KINDS:
         raise ValueError(f"unknown model kind {config.kind!r}; choose one of {', '.join(KINDS)}")
-    check_at_least(config, 1, "embed_dim", "n_layers", "n_heads", "head_size", "context_len", "max_ep_len",
-                   "batch_size", "eval_episodes", "dataset_episodes")
-    check_at_least(config, 0, "warmup_steps", "weight_decay", "seed", "eval_seed", "num_threads")
-    if config.dataset_steps is not None and config.dataset_steps < 1:
-        raise ValueError(f"dataset_steps must be >= 1 (or unset for D4RL's size), got {config.dataset_steps}")
-    ModelConfig(config.kind, 1, 1, **model_kwargs(config))  # divisibility of heads, dropout range
-    if config.learning_rate <= 0 or config.reward_scale <= 0 or config.grad_clip <= 0:
-        raise ValueError("learning_rate, reward_scale and grad_clip must be > 0, got "
-                         f"{config.learning_rate}, {config.reward_scale}, {config.grad_clip}")
-    if len(config.betas) != 2 or not all(0.0 <= b < 1.0 for b in config.betas):
-        raise ValueError(f"betas must be two numbers in [0, 1), got {config.betas}")
-    check_dclaw_eval_noise(config.dclaw_eval_noise)
-    check_precision(config.precision)
+    check_at_least(config, 1, "embed_dim", "n_layers", "n_heads", "head_size", "context_len", "max_ep_len")
+    ModelConfig(kind=config.kind, state_dim=1, act_dim=1, **config.model_settings())
+
+
+# --- the parts ---------------------------------------------------------------------------------------
+@dataclass
+class DataConfig:
+    """Data: how a named dataset is built into the cache when a run needs it."""
+
+    dataset_episodes: int = 300  # episodes per D'Claw dataset built for the run (a cached one is used as it is)
+    dataset_steps: int | None = None  # transitions per built locomotion dataset (None: D4RL's size)
+    cache_dir: str | None = None  # the dataset cache; default: $DRWKV_CACHE, else ~/.cache/drwkv
+
+    def check_data(self) -> None:
+        check_at_least(self, 1, "dataset_episodes")
+        if self.dataset_steps is not None and self.dataset_steps < 1:
+            raise ValueError(f"dataset_steps must be >= 1 (or unset for D4RL's size), got {self.dataset_steps}")
 
 
 @dataclass
-class TrainConfig:
-    # --- data ----------------------------------------------------------------------------------------
-    dataset: str = "dclaw-T0-expert"  # a dataset name (built into the cache if missing) or a local file/folder
-    dataset_episodes: int = 300  # episodes per built D'Claw dataset when it has to be built
-    dataset_steps: int | None = None  # transitions per built locomotion dataset (None: D4RL's size)
-    cache_dir: str | None = None  # default: $DRWKV_CACHE or ~/.cache/drwkv
-    env_id: str | None = None  # the environment of a dataset file/folder that names none (or another one)
-    # --- model ---------------------------------------------------------------------------------------
-    # The defaults are the embedded quick run (a small model that learns a valve in a minute or two on
-    # 2 cores); the corl and paper presets restore the published sizes.
-    kind: str = "drwkv6"
-    embed_dim: int = 64
-    n_layers: int = 2
-    n_heads: int = 1  # DT attention heads
-    head_size: int = 32  # RWKV v5/v6 head size
-    dropout: float = 0.1  # embedding dropout, and DT's attention and residual dropout (CORL)
-    rwkv_dropout: float | None = None  # the RWKV blocks' residual branches; None = dropout
-    ffn_ratio: float | None = None  # RWKV channel-mix hidden / C; None = 4 (v4), 3.5 (v5, v6; RWKV-LM)
-    context_len: int = 20  # K: steps per training segment (3K tokens)
-    max_ep_len: int = 1000  # rows of the timestep embedding
-    init: str = "rwkv-lm"  # RWKV weight init: "rwkv-lm" or "published" (the published Decision-RWKV code's)
-    # --- optimisation --------------------------------------------------------------------------------
-    updates: int = 1000
-    batch_size: int = 64
-    learning_rate: float = 8e-4
-    weight_decay: float = 1e-4
+class OptimConfig:
+    """Optimisation: batches, AdamW with a warmup, the loss."""
+
+    batch_size: int = 64  # segments per update
+    learning_rate: float = 8e-4  # AdamW's learning rate after the warmup
+    weight_decay: float = 1e-4  # AdamW's decoupled weight decay
     weight_decay_scope: str = "matrices"  # "matrices" (RWKV-LM's rule, see weight_decay_groups) or "all" (CORL)
-    betas: tuple[float, float] = (0.9, 0.999)
+    betas: tuple[float, float] = (0.9, 0.999)  # AdamW's moment decays
     warmup_steps: int = 100  # linear learning-rate warmup, then constant (CORL)
-    grad_clip: float = 0.25
+    grad_clip: float = 0.25  # the gradient norm is clipped to this
     precision: str = "fp32"  # "bf16": forward under CPU autocast (drwkv.mixed_precision); fast with AMX/AVX512-BF16
     loss_normalization: str = "real-steps"  # the action MSE's mean: over "real-steps", or "all-slots" (CORL)
-    # Truncated BPTT (DRWKV only): each batch row walks its own episode in consecutive segments, starting
-    # each from the previous segment's detached final state (drwkv.training.segments.EpisodeLanes).
+    # Truncated BPTT (DRWKV, single-task runs only): each batch row walks its own episode in consecutive
+    # segments, starting each from the previous segment's detached final state (segments.EpisodeLanes).
     state_carry: bool = False
     reward_scale: float = 0.01  # return-to-go is multiplied by this before it enters the model
+
+    def check_optim(self) -> None:
+        check_at_least(self, 1, "batch_size")
+        check_at_least(self, 0, "warmup_steps", "weight_decay")
+        if self.learning_rate <= 0 or self.reward_scale <= 0 or self.grad_clip <= 0:
+            raise ValueError("learning_rate, reward_scale and grad_clip must be > 0, got "
+                             f"{self.learning_rate}, {self.reward_scale}, {self.grad_clip}")
+        if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
+            raise ValueError(f"betas must be two numbers in [0, 1), got {self.betas}")
+        check_precision(self.precision)
+        if self.loss_normalization not in LOSS_NORMALIZATIONS:
+            raise ValueError(f"loss_normalization must be one of {LOSS_NORMALIZATIONS}, got {self.loss_normalization!r}")
+        if self.weight_decay_scope not in WEIGHT_DECAY_SCOPES:
+            raise ValueError(f"weight_decay_scope must be one of {WEIGHT_DECAY_SCOPES}, got {self.weight_decay_scope!r}")
+
+
+@dataclass
+class EvalConfig:
+    """Evaluation: seeded rollouts of the model in its dataset's environment."""
+
+    eval_episodes: int = 20  # episodes per evaluation (per task for lifelong runs)
+    eval_mode: str | None = None  # "recurrent" or "window"; None: window for dt, recurrent for drwkv
+    eval_seed: int = 1_000_000  # evaluation episode i resets with eval_seed + i (disjoint from data seeds)
+    dclaw_eval_noise: float = DCLAW_EVAL_NOISE  # radians of D'Claw finger reset noise at evaluation (0: exact task)
+
+    def check_eval(self) -> None:
+        from drwkv.training.evaluation import resolve_eval_mode
+
+        check_at_least(self, 1, "eval_episodes")
+        check_at_least(self, 0, "eval_seed")
+        check_dclaw_eval_noise(self.dclaw_eval_noise)
+        resolve_eval_mode(self.kind, self.eval_mode)
+
+
+@dataclass
+class RunConfig:
+    """Run: the seed, the run directory, and how a session runs (threads, progress)."""
+
+    seed: int = 0  # seeds the model's initialisation, the batches and the replay draws
+    # The run directory; default: runs/<dataset>/<kind>/seed<seed> (drwkv.train) or
+    # runs/lifelong/<kind>-<method>/seed<seed> (drwkv.lifelong), under the current directory.
+    out: str | None = None
+    num_threads: int = 0  # torch intra-op threads; 0 keeps torch's default
+    progress: bool = True  # progress bars on stderr
+
+    def check_run(self) -> None:
+        check_at_least(self, 0, "seed", "num_threads")
+
+    def default_output_dir(self) -> Path:
+        raise NotImplementedError
+
+    def output_dir(self) -> Path:
+        """The directory the run writes: ``out``, else the command's default."""
+        return Path(self.out) if self.out else self.default_output_dir()
+
+
+# The bases are listed from the last part to the first, so the fields come as data, model, optimisation,
+# evaluation, run.
+@dataclass
+class SharedConfig(RunConfig, EvalConfig, OptimConfig, ArchitectureConfig, DataConfig):
+    """The settings every run command has: every part."""
+
+    def check_shared(self) -> None:
+        """Types first (a JSON file can hold anything), then each part's values."""
+        check_field_types(self)
+        as_tuples(self)
+        self.check_data()
+        check_architecture(self)
+        self.check_optim()
+        self.check_eval()
+        self.check_run()
+        if self.state_carry and self.kind == "dt":
+            raise ValueError("state_carry needs a recurrent model: 'dt' trains on independent K-step windows and "
+                             "has no state to carry across segments; use a drwkv kind")
+
+
+# The quick run's model: small enough to learn a valve in a minute or two on 2 cores (the corl and paper
+# presets restore the published sizes).
+@with_defaults(embed_dim=64, n_layers=2, head_size=32)
+class TrainConfig(SharedConfig):
+    """drwkv.train: one model trained offline on one dataset, evaluated in the dataset's environment."""
+
+    dataset: str = "dclaw-T0-expert"  # a dataset name (built into the cache if missing) or a local file/folder
+    env_id: str | None = None  # the environment of a dataset file/folder that names none (or another one)
+    updates: int = 1000  # optimiser updates of the run (a larger value continues a finished run)
     normalize_states: bool = True  # by the dataset's mean and std (+1e-6)
-    # --- evaluation ----------------------------------------------------------------------------------
-    target_returns: tuple[float, ...] = ()  # () = the best episode return in the dataset
+    target_returns: tuple[float, ...] = ()  # returns to condition on at evaluation; empty: the dataset's best
     eval_every: int = 250  # updates between evaluations (0: only at the end)
     eval_at: tuple[int, ...] = ()  # further updates after which to evaluate
-    eval_episodes: int = 20
-    eval_mode: str | None = None  # "recurrent" or "window" (EVAL_MODES); None: window for dt, recurrent for drwkv
-    eval_seed: int = 1_000_000  # evaluation episode i resets with eval_seed + i (disjoint from data seeds)
-    dclaw_eval_noise: float = DCLAW_EVAL_NOISE  # radians of finger reset noise at D'Claw evaluation (0: none)
-    # --- run -----------------------------------------------------------------------------------------
-    seed: int = 0
-    out: str | None = None  # run directory; default runs/<dataset>/<kind>/seed<seed>
-    checkpoint_every: int = 250
-    log_every: int = 25
-    num_threads: int = 0  # torch intra-op threads; 0 keeps torch's default
-    tensorboard: bool = True
-    progress: bool = True
+    checkpoint_every: int = 250  # updates between checkpoints (a signal also writes one)
+    log_every: int = 25  # updates between rows of metrics.csv
+    tensorboard: bool = True  # TensorBoard event files in <out>/tensorboard
 
     def __post_init__(self):
-        check_field_types(self)
-        self.betas = tuple(float(b) for b in self.betas)
-        self.target_returns = tuple(float(r) for r in self.target_returns)
-        self.eval_at = tuple(self.eval_at)
+        self.check_shared()
         if not self.dataset:
             raise ValueError("dataset must name a dataset, a D4RL file or a Minari folder")
         check_at_least(self, 1, "updates", "checkpoint_every", "log_every")
         check_at_least(self, 0, "eval_every")
-        check_learning_settings(self)
-        check_recipe(self)
         late = [s for s in self.eval_at if not 1 <= s <= self.updates]
         if late:
             raise ValueError(f"eval_at steps must be in [1, updates={self.updates}], got {late}")
@@ -186,24 +263,11 @@ class TrainConfig:
         """Whether the run evaluates after ``step`` updates (it always does after the last)."""
         return step == self.updates or step in self.eval_at or bool(self.eval_every and step % self.eval_every == 0)
 
-    def run_dir(self) -> Path:
-        if self.out:
-            return Path(self.out)
+    def default_output_dir(self) -> Path:
         return Path("runs") / Path(self.dataset).name / self.kind / f"seed{self.seed}"
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
-
-
-# The settings a run passes on to drwkv.models.make_model (shared by TrainConfig and LifelongConfig).
-MODEL_FIELDS = ("embed_dim", "n_layers", "n_heads", "head_size", "dropout", "rwkv_dropout", "ffn_ratio",
-                "context_len", "max_ep_len", "init")
-
-
-def model_kwargs(config) -> dict[str, Any]:
-    """Keyword arguments for ``drwkv.models.make_model`` from a run config (fields it lacks keep the
-    model's defaults)."""
-    return {name: getattr(config, name) for name in MODEL_FIELDS if hasattr(config, name)}
 
 
 # Presets: named bundles of overrides. "quick" is the embedded default of `python -m drwkv.train`.
@@ -236,59 +300,7 @@ CORL_TARGET_RETURNS = {"halfcheetah": (12_000.0, 6_000.0), "hopper": (3_600.0, 1
                        "walker2d": (5_000.0, 2_500.0)}
 
 
-def _add_field(parser: argparse.ArgumentParser, name: str, hint: Any) -> None:
-    flag = "--" + name.replace("_", "-")
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if hint is bool:
-        # --x / --no-x (a value such as `--x false` is an error, not silently truthy text)
-        parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS)
-    elif origin is tuple:
-        item = args[0] if args else float
-        parser.add_argument(flag, type=item, nargs="*", default=argparse.SUPPRESS)
-    else:
-        base = next((a for a in args if a is not type(None)), hint) if args else hint
-        parser.add_argument(flag, type=base, default=argparse.SUPPRESS)
-
-
-def build_parser(description: str, config_cls: type = TrainConfig,
-                 presets: dict[str, dict[str, Any]] | None = None) -> argparse.ArgumentParser:
-    """A flag per dataclass field (``--field-name``), plus ``--preset`` and ``--config FILE.json``."""
-    presets = PRESETS if presets is None else presets
-    parser = argparse.ArgumentParser(description=description,
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--preset", choices=sorted(presets), default=next(iter(presets)),
-                        help="named settings applied before --config and the flags")
-    parser.add_argument("--config", type=Path, help=f"JSON file of {config_cls.__name__} fields")
-    hints = typing.get_type_hints(config_cls)
-    for f in dataclasses.fields(config_cls):
-        _add_field(parser, f.name, hints[f.name])
-    return parser
-
-
-def load_config_file(path: Path, config_cls: type = TrainConfig) -> dict[str, Any]:
-    try:
-        values = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ValueError(f"config file {path} does not exist") from None
-    except json.JSONDecodeError as error:
-        raise ValueError(f"config file {path} is not valid JSON: {error}") from None
-    if not isinstance(values, dict):
-        raise ValueError(f"config file {path} must hold a JSON object of {config_cls.__name__} fields")
-    known = {f.name for f in dataclasses.fields(config_cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"config file {path}: unknown settings {unknown}; known: {sorted(known)}")
-    return values
-
-
 def config_from_args(argv: list[str] | None = None, description: str = "", config_cls: type = TrainConfig,
                      presets: dict[str, dict[str, Any]] | None = None):
-    """Defaults < preset < config file < flags."""
-    presets = PRESETS if presets is None else presets
-    args = vars(build_parser(description, config_cls, presets).parse_args(argv))
-    values: dict[str, Any] = dict(presets[args.pop("preset")])
-    config_file = args.pop("config", None)
-    if config_file is not None:
-        values.update(load_config_file(config_file, config_cls))
-    values.update(args)
-    return config_cls(**values)
+    """The ``drwkv.train`` config of ``argv`` (another command's with ``config_cls`` and its ``presets``)."""
+    return parse_config(config_cls, PRESETS if presets is None else presets, argv, description)

@@ -94,8 +94,8 @@ def history_kwargs(model, mode: str | None = None) -> dict:
 
 
 @torch.inference_mode()
-def evaluate(model, env_id: str, normalizer: StateNormalizer, reward_scale: float, target_return: float,
-             episodes: int, seed: int, env_kwargs: dict | None = None, mode: str | None = None) -> EvalResult:
+def evaluate_model(model, env_id: str, normalizer: StateNormalizer, reward_scale: float, target_return: float,
+                   episodes: int, seed: int, env_kwargs: dict | None = None, mode: str | None = None) -> EvalResult:
     """Runs ``episodes`` seeded episodes of ``env_id`` with ``model`` acting one step at a time in
     ``mode`` (EVAL_MODES; None = the kind's default)."""
     import drwkv  # noqa: F401  (registers the D'Claw environments)
