@@ -15,6 +15,8 @@ be an update that does nothing but matrix products at the large-GEMM rate.
 
     python bench/bench_train.py                       # -> bench/results/train_throughput.{json,md}
     python bench/bench_train.py --profile             # + where the time goes, by kind of op
+    python bench/bench_train.py --memory --contexts 20 100 400 1000 --kinds dt drwkv6 --precisions fp32 \
+        --batch 16 --embed-dim 64 --layers 2 --threads 1  # ms/update and peak RSS against K -> train_context.*
     python -m pytest bench/bench_train.py --benchmark-only   # the same updates through pytest-benchmark
 
 Targets: DRWKV6 / DT >= 1x at K = 20 and >= 2x at K = 200 (each precision); bf16 >= 1.5x float32's
@@ -37,13 +39,19 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from drwkv.mixed_precision import PRECISIONS, bf16_hardware
 from drwkv.models import make_model
+from drwkv.models.config import KINDS as MODEL_KINDS
 from drwkv.training.segments import Batch
 from drwkv.training.trainer import Trainer
 
-KINDS = ("dt", "drwkv4", "drwkv5", "drwkv6")
+KINDS = MODEL_KINDS  # every kind the models offer (drwkv7 once it lands)
 STATE_DIM, ACT_DIM = 17, 6
 MM_SIZE = 1024
 RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def max_ep_len(context: int) -> int:
+    """Rows of the timestep embedding: 1000 (the default), or room for two episodes of K steps beyond that."""
+    return max(1000, 2 * context)
 
 
 def synthetic_batch(batch: int, context: int, seed: int = 0) -> Batch:
@@ -51,16 +59,18 @@ def synthetic_batch(batch: int, context: int, seed: int = 0) -> Batch:
     return Batch(states=torch.randn(batch, context, STATE_DIM, generator=g),
                  actions=torch.rand(batch, context, ACT_DIM, generator=g) * 2 - 1,
                  returns_to_go=torch.randn(batch, context, generator=g),
-                 timesteps=torch.randint(0, 1000 - context, (batch, 1), generator=g) + torch.arange(context),
+                 timesteps=torch.randint(0, max_ep_len(context) - context, (batch, 1), generator=g)
+                 + torch.arange(context),
                  padding_mask=torch.ones(batch, context, dtype=torch.bool))
 
 
 class Updater:
     """The Trainer's update on a fixed batch (data sampling is not what is being measured)."""
 
-    def __init__(self, kind: str, context: int, batch: int, precision: str = "fp32"):
+    def __init__(self, kind: str, context: int, batch: int, precision: str = "fp32", **model_kwargs):
         torch.manual_seed(0)
-        model = make_model(kind, STATE_DIM, ACT_DIM, context_len=context, max_ep_len=1000)
+        model = make_model(kind, STATE_DIM, ACT_DIM, context_len=context, max_ep_len=max_ep_len(context),
+                           **model_kwargs)
         self.trainer = Trainer(model, None, batch_size=batch, learning_rate=1e-4, weight_decay=1e-4,
                                betas=(0.9, 0.999), warmup_steps=0, grad_clip=0.25, seed=0, precision=precision)
         self.batch = synthetic_batch(batch, context)
@@ -254,6 +264,139 @@ def profile_table(profiles: dict) -> str:
     return "\n".join(lines)
 
 
+# --- training cost against context length: every (kind, K) in a fresh process --------------------------
+# Peak RSS only rises within a process, so each (kind, K) is measured in its own child process; the rounds
+# interleave the children (round 1: every K and kind, round 2: again, ...) so a load that comes and goes
+# slows all of them alike and the ratios within one run hold.
+def rss_mb() -> float:
+    """This process's resident set now (VmRSS), in MB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def child_measure(spec: dict) -> dict:
+    """Run in the child: one warm-up update, then ``updates`` timed ones; times and the RSS peak."""
+    import resource
+
+    torch.set_num_threads(spec["threads"])
+    updater = Updater(spec["kind"], spec["context"], spec["batch"], spec["precision"], **spec["model"])
+    before = rss_mb()
+    updater()
+    times = []
+    for _ in range(spec["updates"]):
+        start = time.perf_counter()
+        updater()
+        times.append(time.perf_counter() - start)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB on Linux
+    return {"seconds_per_update": statistics.median(times), "peak_rss_mb": peak, "rss_before_mb": before,
+            "params": sum(p.numel() for p in updater.trainer.model.parameters())}
+
+
+def run_child(spec: dict) -> dict:
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"bench child {spec['kind']} K={spec['context']} failed:\n{done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def measure_contexts(contexts, kinds, batch, precision, threads, rounds, updates, model) -> dict:
+    samples: dict = defaultdict(list)
+    for _ in range(rounds):
+        for context in contexts:
+            for kind in kinds:
+                spec = {"kind": kind, "context": context, "batch": batch, "precision": precision,
+                        "threads": threads, "model": model,
+                        "updates": max(1, updates * 20 // context) if context > 20 else updates}
+                samples[(kind, context)].append(run_child(spec))
+                print(f"{kind} K={context}: {1000 * samples[(kind, context)][-1]['seconds_per_update']:.0f} ms, "
+                      f"peak {samples[(kind, context)][-1]['peak_rss_mb']:.0f} MB", flush=True)
+    rows = []
+    for (kind, context), runs in samples.items():
+        rows.append({"kind": kind, "context": context, "batch": batch, "precision": precision, "threads": threads,
+                     "seconds_per_update": statistics.median(r["seconds_per_update"] for r in runs),
+                     "peak_rss_mb": statistics.median(r["peak_rss_mb"] for r in runs),
+                     "rss_increase_mb": statistics.median(r["peak_rss_mb"] - r["rss_before_mb"] for r in runs),
+                     "params": runs[0]["params"]})
+    return {"cpu": lscpu_model(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "rounds": rounds,
+            "batch": batch, "threads": threads, "precision": precision, "model": model, "rows": rows}
+
+
+def lscpu_model() -> str:
+    import subprocess
+
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+        return next(line.split(":", 1)[1].strip() for line in out.splitlines() if line.startswith("Model name"))
+    except (OSError, StopIteration):
+        return cpu_name()
+
+
+def context_table(result: dict, command: str) -> str:
+    by = {(r["kind"], r["context"]): r for r in result["rows"]}
+    model = result["model"]
+    lines = [f"Date: {result['date']}. Machine: {result['cpu']} (lscpu model name), {result['threads']} thread(s), "
+             f"{result['precision']}, shared with a nice-10 experiment grid on the same 2 cores (ratios within "
+             "this run hold; absolute times are of a loaded machine).", "",
+             f"Command: `{command}`", "",
+             f"Model: embedding {model.get('embed_dim', 128)}, {model.get('n_layers', 3)} layers (DT 1 attention "
+             f"head, RWKV head size {model.get('head_size', 64)}); batch {result['batch']} segments of K steps "
+             f"(3K tokens); one update = forward, masked MSE, backward, clipping, AdamW; median of "
+             f"{result['rounds']} rounds, each (kind, K) in a fresh process. Peak RSS is the process's maximum "
+             "resident set; 'increase' is that minus the RSS just before the first update (model and batch "
+             "built: the training step's own memory).", "",
+             "| K | tokens | kind | ms/update | vs DT | peak RSS MB | increase MB | increase vs DT |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in sorted(result["rows"], key=lambda r: (r["context"], r["kind"])):
+        dt = by.get(("dt", r["context"]))
+        time_ratio = f"{r['seconds_per_update'] / dt['seconds_per_update']:.2f}x" if dt and r["kind"] != "dt" else ""
+        mem_ratio = f"{r['rss_increase_mb'] / dt['rss_increase_mb']:.2f}x" if dt and r["kind"] != "dt" else ""
+        lines.append(f"| {r['context']} | {3 * r['context']} | {r['kind']} | {1000 * r['seconds_per_update']:.0f} | "
+                     f"{time_ratio} | {r['peak_rss_mb']:.0f} | {r['rss_increase_mb']:.0f} | {mem_ratio} |")
+    largest = max(r["context"] for r in result["rows"])
+    dt, rwkv = by.get(("dt", largest)), by.get(("drwkv6", largest))
+    if dt and rwkv:
+        t = rwkv["seconds_per_update"] / dt["seconds_per_update"]
+        m = rwkv["rss_increase_mb"] / dt["rss_increase_mb"]
+        lines += ["", f"- K={largest}: DRWKV6 / DT time {t:.2f}x (target <= 0.5x): {'met' if t <= 0.5 else 'MISSED'}",
+                  f"- K={largest}: DRWKV6 / DT training memory (increase) {m:.2f}x (target <= 0.25x): "
+                  f"{'met' if m <= 0.25 else 'MISSED'}; peak RSS {rwkv['peak_rss_mb'] / dt['peak_rss_mb']:.2f}x"]
+    return "\n".join(lines)
+
+
+def context_plot(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_time, ax_mem) = plt.subplots(1, 2, figsize=(10, 4))
+    for index, kind in enumerate(sorted({r["kind"] for r in result["rows"]})):
+        rows = sorted((r for r in result["rows"] if r["kind"] == kind), key=lambda r: r["context"])
+        ks, color = [r["context"] for r in rows], f"C{index}"
+        ax_time.plot(ks, [1000 * r["seconds_per_update"] for r in rows], "o-", color=color, label=kind)
+        ax_mem.plot(ks, [r["rss_increase_mb"] for r in rows], "o-", color=color, label=f"{kind} (increase)")
+        ax_mem.plot(ks, [r["peak_rss_mb"] for r in rows], "o:", color=color, alpha=0.5, label=f"{kind} (peak RSS)")
+    for ax, label in ((ax_time, "ms per update"), (ax_mem, "training memory, MB")):
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("context K (steps; 3K tokens)")
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    model = result["model"]
+    fig.suptitle(f"training cost against K: batch {result['batch']}, width {model.get('embed_dim', 128)}, "
+                 f"{model.get('n_layers', 3)} layers, {result['threads']} thread(s), {result['precision']}, "
+                 f"{result['cpu']}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--contexts", type=int, nargs="+", default=[20, 200])
@@ -265,8 +408,21 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=4,
                         help="updates per kind per round at K = 20 (fewer at larger K: 4 x 20 / K, at least 1)")
     parser.add_argument("--profile", action="store_true", help="also profile DT and DRWKV6 at every K")
-    parser.add_argument("--out", default="train_throughput", help="results file stem in bench/results/")
+    parser.add_argument("--out", help="results file stem in bench/results/ (default train_throughput, "
+                        "train_context with --memory)")
+    parser.add_argument("--memory", action="store_true",
+                        help="ms/update and peak RSS against K, each (kind, K) in a fresh process (first precision)")
+    parser.add_argument("--embed-dim", type=int, help="model width (default: the model default, 128)")
+    parser.add_argument("--layers", type=int, help="model depth (default: the model default, 3)")
+    parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.child:
+        print(json.dumps(child_measure(json.loads(args.child))))
+        return
+    if args.memory:
+        memory_main(args)
+        return
+    args.out = args.out or "train_throughput"
     result = measure(tuple(args.contexts), args.batch, args.rounds, args.updates, threads=args.threads,
                      precisions=tuple(args.precisions), kinds=tuple(args.kinds))
     text = table(result) + "\n\n" + "\n".join(f"- {v}" for v in verdicts(result))
@@ -281,6 +437,24 @@ def main() -> None:
     (RESULTS / f"{args.out}.md").write_text(text + "\n")
     print(text)
 
+
+
+def memory_main(args) -> None:
+    import shlex
+    import sys
+
+    model = {key: value for key, value in (("embed_dim", args.embed_dim), ("n_layers", args.layers))
+             if value is not None}
+    result = measure_contexts(tuple(args.contexts), tuple(args.kinds), args.batch, args.precisions[0], args.threads,
+                              args.rounds, args.updates, model)
+    stem = args.out or "train_context"
+    command = "python bench/bench_train.py " + shlex.join(sys.argv[1:])
+    text = context_table(result, command)
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2))
+    (RESULTS / f"{stem}.md").write_text(text + "\n")
+    context_plot(result, RESULTS / f"{stem}.png")
+    print(text)
 
 # --- pytest-benchmark entry points -------------------------------------------------------------------
 @pytest.mark.parametrize("precision", PRECISIONS)
