@@ -6,7 +6,7 @@ Every command that takes a typed config (``drwkv.train``, ``drwkv.lifelong``, ``
 - a scalar takes one value: ``--updates 500``;
 - a boolean is ``--x`` or ``--no-x`` and takes no value;
 - a tuple takes one comma-separated list: ``--tasks 0,1,2``; ``--target-returns ""`` is the empty one;
-- a field without a default is a positional argument.
+- a field named in ``positional`` is a positional argument; another field without a default is a required flag.
 
 With ``several=True`` (the sweep) every flag takes one or more values, each in that syntax:
 ``--kind dt drwkv6``, ``--tasks 0,1 2,3`` (two task orders), ``--state-carry --no-state-carry`` (both).
@@ -30,7 +30,7 @@ import typing
 from pathlib import Path
 from typing import Any, Callable
 
-POSITIONAL = "positional"
+REQUIRED = object()  # the default of a field that has none
 
 
 def flag(name: str) -> str:
@@ -88,7 +88,7 @@ def _default(field: dataclasses.Field) -> Any:
         return field.default
     if field.default_factory is not dataclasses.MISSING:
         return field.default_factory()
-    return POSITIONAL
+    return REQUIRED
 
 
 def format_value(value: Any) -> str:
@@ -127,7 +127,7 @@ class _AppendOnce(argparse.Action):
 
 def _help(comment: str, default: Any, several: bool) -> str:
     text = comment.rstrip(".")
-    if default is not POSITIONAL:
+    if default is not REQUIRED:
         text += f" (default: {format_value(default)})"
     if several:
         text += "; one or more values"
@@ -135,9 +135,10 @@ def _help(comment: str, default: Any, several: bool) -> str:
 
 
 def add_field_flags(parser, config_cls: type, *, several: bool = False, skip: frozenset[str] = frozenset(),
-                    dest_prefix: str = "", groups: bool = True) -> None:
+                    positional: tuple[str, ...] = (), dest_prefix: str = "", groups: bool = True) -> None:
     """A flag per field of ``config_cls`` on ``parser`` (an ArgumentParser or a subparser), grouped by the
-    part that declares it. Parsed values are stored under ``dest_prefix + name`` and only when given."""
+    part that declares it (``groups``). Parsed values are stored under ``dest_prefix + name``, and only when
+    given: the config's own defaults apply otherwise."""
     comments, hints = field_comments(config_cls), field_hints(config_cls)
     sections: dict[type, Any] = {}
     for f in dataclasses.fields(config_cls):
@@ -146,7 +147,8 @@ def add_field_flags(parser, config_cls: type, *, several: bool = False, skip: fr
         owner = declaring_class(config_cls, f.name)
         if owner not in sections:
             sections[owner] = parser.add_argument_group(*_group_title(owner)) if groups else parser
-        _add_flag(sections[owner], f, hints[f.name], comments[f.name], several, dest_prefix + f.name)
+        _add_flag(sections[owner], f, hints[f.name], comments[f.name], several, dest_prefix + f.name,
+                  f.name in positional)
 
 
 def _group_title(part: type) -> tuple[str, str | None]:
@@ -156,11 +158,13 @@ def _group_title(part: type) -> tuple[str, str | None]:
     return title, description.strip() or None
 
 
-def _add_flag(group, field: dataclasses.Field, hint: Any, comment: str, several: bool, dest: str) -> None:
+def _add_flag(group, field: dataclasses.Field, hint: Any, comment: str, several: bool, dest: str,
+              positional: bool) -> None:
     default, name = _default(field), field.name
     help_text = _help(comment, default, several)
     origin = typing.get_origin(hint)
-    if default is POSITIONAL:
+    required = {"required": True} if default is REQUIRED else {}
+    if positional:
         group.add_argument(dest, metavar=name.upper(), type=_item_type(hint), nargs="+" if several else None,
                            help=help_text)
     elif hint is bool:
@@ -175,11 +179,12 @@ def _add_flag(group, field: dataclasses.Field, hint: Any, comment: str, several:
     elif origin is tuple:
         item = _item_type(hint)
         group.add_argument(flag(name), dest=dest, type=comma_list(item), nargs="+" if several else None,
-                           default=argparse.SUPPRESS, metavar=f"{item.__name__.upper()},...", help=help_text)
+                           default=argparse.SUPPRESS, metavar=f"{item.__name__.upper()},...", help=help_text,
+                           **required)
     else:
         item = _item_type(hint)
         group.add_argument(flag(name), dest=dest, type=item, nargs="+" if several else None,
-                           default=argparse.SUPPRESS, metavar=item.__name__.upper(), help=help_text)
+                           default=argparse.SUPPRESS, metavar=item.__name__.upper(), help=help_text, **required)
 
 
 def build_parser(config_cls: type, presets: dict[str, dict[str, Any]], description: str = "",

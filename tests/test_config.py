@@ -1,4 +1,5 @@
-"""Run configs: boolean flags, and the start-up validation of every value (before any data is built)."""
+"""Run configs: composed from parts, their flags (one syntax, a help line each), and the start-up validation of
+every value (before any data is built)."""
 from __future__ import annotations
 
 import dataclasses
@@ -27,7 +28,7 @@ def test_every_boolean_field_has_a_yes_and_a_no_flag(config_cls, capsys):
                 config_from_args([f"--{flag}"], config_cls=config_cls, presets={"p": {}})
         else:
             assert getattr(config_from_args([f"--{flag}"], config_cls=config_cls, presets={"p": {}}), name) is True
-        with pytest.raises(SystemExit):  # a value is not taken (it used to be, and any text was accepted)
+        with pytest.raises(SystemExit):  # a boolean takes no value (so `--x false` cannot read as true)
             config_from_args([f"--{flag}", "false"], config_cls=config_cls, presets={"p": {}})
     assert "unrecognized arguments: false" in capsys.readouterr().err
 
@@ -75,3 +76,107 @@ def test_nan_target_fails_at_start_up_and_leaves_nothing(tmp_path, capsys):
                        "--target-returns", "nan", "--no-progress"]) == 2
     assert "target_returns entry must be a finite number, got nan" in capsys.readouterr().err
     assert not out.exists()
+
+
+# --- configs from parts ------------------------------------------------------------------------------
+def _annotated_in(klass) -> set[str]:
+    import ast
+    import inspect
+    import textwrap
+
+    tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+    body = next(node for node in tree.body if isinstance(node, ast.ClassDef)).body
+    return {node.target.id for node in body if isinstance(node, ast.AnnAssign)}
+
+
+@pytest.mark.parametrize("config_cls", [TrainConfig, LifelongConfig])
+def test_every_field_is_declared_once_in_a_part_or_the_command(config_cls):
+    classes = [k for k in config_cls.__mro__ if dataclasses.is_dataclass(k)]
+    for f in dataclasses.fields(config_cls):
+        declared = [k.__name__ for k in classes if f.name in _annotated_in(k)]
+        assert len(declared) == 1, (f.name, declared)
+
+
+def test_the_commands_share_the_parts_and_add_only_their_own_fields():
+    from drwkv.models.config import ArchitectureConfig, ModelConfig
+    from drwkv.training.config import DataConfig, EvalConfig, OptimConfig, RunConfig, SharedConfig
+
+    names = lambda cls: {f.name for f in dataclasses.fields(cls)}  # noqa: E731
+    parts = [DataConfig, ArchitectureConfig, OptimConfig, EvalConfig, RunConfig]
+    assert names(SharedConfig) == set().union(*map(names, parts))
+    assert names(TrainConfig) & names(LifelongConfig) == names(SharedConfig)
+    assert names(ArchitectureConfig) < names(ModelConfig)  # the model's config builds on the same part
+    # Saved configs stay flat: one JSON value per field, no nested parts.
+    for config in (TrainConfig(), LifelongConfig()):
+        saved = dataclasses.asdict(config)
+        assert list(saved) == [f.name for f in dataclasses.fields(config)]
+        assert not any(isinstance(v, dict) for v in saved.values())
+
+
+def test_defaults_that_differ_between_the_commands_are_in_their_tables():
+    from drwkv.training.config import SharedConfig
+
+    train, lifelong = TrainConfig(), LifelongConfig()
+    differ = {f.name for f in dataclasses.fields(SharedConfig) if getattr(train, f.name) != getattr(lifelong, f.name)}
+    assert differ == {"embed_dim", "n_layers", "head_size", "dataset_episodes", "eval_episodes"}
+    assert differ <= set(TrainConfig.command_defaults) | set(LifelongConfig.command_defaults)
+    assert (train.embed_dim, train.n_layers, train.head_size, train.dataset_episodes, train.eval_episodes) == \
+        (64, 2, 32, 300, 20)
+    assert (lifelong.embed_dim, lifelong.n_layers, lifelong.head_size, lifelong.dataset_episodes,
+            lifelong.eval_episodes) == (128, 3, 64, 100, 10)
+
+
+def test_a_defaults_table_names_only_inherited_fields():
+    from drwkv.training.config import SharedConfig, with_defaults
+
+    with pytest.raises(TypeError, match="'embed_dims' is not a field of its parts"):
+        with_defaults(embed_dims=3)(type("Bad", (SharedConfig,), {}))
+    with pytest.raises(TypeError, match="'seed' is its own field"):  # declared again: give its default there
+        with_defaults(seed=3)(type("Bad", (SharedConfig,), {"__annotations__": {"seed": "int"}, "seed": 1}))
+
+
+@pytest.mark.parametrize("config_cls, presets", [(TrainConfig, {"p": {}}), (LifelongConfig, {"p": {}})])
+def test_every_flag_has_a_help_line_with_its_default(config_cls, presets):
+    from drwkv.flags import build_parser, field_comments
+
+    comments = field_comments(config_cls)
+    assert all(comments.values()), [name for name, text in comments.items() if not text]
+    text = " ".join(build_parser(config_cls, presets).format_help().split())
+    assert "--learning-rate FLOAT AdamW's learning rate after the warmup (default: 0.0008)" in text
+    if config_cls is LifelongConfig:  # the command's own default from its table, the part's comment
+        assert "(default: 100)" in text and "--tasks INT,... the D'Claw valves in the order" in text
+
+
+def test_tuples_are_one_comma_separated_list_on_every_command(capsys):
+    from drwkv.lifelong import PRESETS as LIFELONG_PRESETS
+
+    assert config_from_args(["--target-returns", "3600,1800", "--eval-at", "5"]).target_returns == (3600.0, 1800.0)
+    assert config_from_args(["--target-returns", ""]).target_returns == ()
+    lifelong = config_from_args(["--tasks", "2,0", "--no-published-score"], "", LifelongConfig, LIFELONG_PRESETS)
+    assert lifelong.tasks == (2, 0) and lifelong.published_score is False
+    with pytest.raises(SystemExit):
+        config_from_args(["--eval-at", "2", "5"])
+    assert "--eval-at takes one comma-separated list, e.g. --eval-at 1,2,3" in capsys.readouterr().err
+
+
+def test_the_sweep_takes_the_same_syntax_with_several_values(tmp_path):
+    from drwkv.sweep.__main__ import build_parser as sweep_parser
+
+    args = vars(sweep_parser().parse_args(["lifelong", "--out", str(tmp_path), "--tasks", "0,1", "2,3",
+                                           "--reset-optimizer", "--no-reset-optimizer", "--kind", "dt"]))
+    assert args["field:tasks"] == [(0, 1), (2, 3)]
+    assert args["field:reset_optimizer"] == [True, False]
+    assert args["field:kind"] == ["dt"]
+    assert "field:published_score" not in args  # an unset flag leaves the config's default
+    help_text = " ".join(sweep_parser().format_help().split())
+    assert "drwkv.lifelong" in help_text
+
+
+def test_lifelong_normalisations_are_the_assemblys():
+    import drwkv.lifelong
+    from drwkv.training.assembly import NORMALIZATIONS
+
+    assert drwkv.lifelong.NORMALIZATIONS is NORMALIZATIONS
+    assert LifelongConfig(normalization="none").normalization == "none"
+    with pytest.raises(ValueError, match=r"normalization must be one of \('global', 'per-task', 'none'\)"):
+        LifelongConfig(normalization="task")

@@ -15,9 +15,9 @@ INITS = ("rwkv-lm", "published")
 class ArchitectureConfig:
     """Model: the architecture a run chooses.
 
-    A part of every run config, and the base of ``ModelConfig``. Every field but ``kind`` is a keyword of ``drwkv.models.make_model`` (``model_settings()``). Fields a
-    kind does not use are ignored by it (``n_heads`` is DT's, ``head_size`` RWKV's). Defaults follow CORL's
-    Decision Transformer.
+    A part of every run config, and the base of ``ModelConfig``. Every field but ``kind`` is a keyword of
+    ``drwkv.models.make_model`` (``model_settings()``). Fields a kind does not use are ignored by it
+    (``n_heads`` is DT's, ``head_size`` RWKV's). Defaults follow CORL's Decision Transformer.
     """
 
     kind: str = "drwkv6"  # the model: dt (Decision Transformer), drwkv4, drwkv5 or drwkv6 (Decision-RWKV)
