@@ -1,4 +1,4 @@
-# Builds drwkv's kernels (the same csrc/*.cpp sources as setup.py) as a shared library against the
+# Builds drwkv's kernels (the same csrc/ sources as setup.py) as a shared library against the
 # installed torch, plus the C++ tests run by ctest.
 #
 #   cmake -S . -B build/ctest -DCMAKE_PREFIX_PATH="$(python -c 'import torch; print(torch.utils.cmake_prefix_path)')" \
@@ -31,7 +31,9 @@ else()
   set(DRWKV_ARCH_FLAG -march=native)
 endif()
 
-file(GLOB DRWKV_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/csrc/*.cpp")
+# Every op's folder (csrc/<op>/*.cpp) and the registration (csrc/ops.cpp); csrc/tests/ holds the tests.
+file(GLOB DRWKV_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/csrc/*.cpp" "${CMAKE_CURRENT_SOURCE_DIR}/csrc/*/*.cpp")
+list(FILTER DRWKV_SOURCES EXCLUDE REGEX "/csrc/tests/")
 add_library(drwkv_kernels SHARED ${DRWKV_SOURCES})
 target_include_directories(drwkv_kernels PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/csrc" "${EIGEN_INCLUDE_DIR}")
 target_compile_options(drwkv_kernels PRIVATE -O3 -fopenmp ${DRWKV_ARCH_FLAG} -DEIGEN_NO_DEBUG)

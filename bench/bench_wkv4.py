@@ -21,7 +21,8 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # torch_wkv4 lives next to this file
 from torch_wkv4 import wkv4_chunked  # noqa: E402
 
-from drwkv import ops, reference  # noqa: E402
+from drwkv import ops  # noqa: E402
+from drwkv.ops import reference  # noqa: E402
 
 # On a machine shared with other jobs, waking a second OpenMP thread can take milliseconds (it waits for a
 # core), which swamps sub-millisecond parallel regions; a one-thread run shows the kernels' own speed.

@@ -1,5 +1,5 @@
 """WKV5/WKV6 benchmarks: the C++ kernels against the chunked pure-PyTorch form (bench/torch_wkv6.py)
-and the per-token reference (drwkv.reference), forward and forward+backward, in one run.
+and the per-token reference (drwkv/ops/wkv5/, wkv6/ reference.py), forward and forward+backward, in one run.
 
     python -m pytest bench/bench_wkv56.py -q          # prints a ratio table at the end
 
@@ -27,7 +27,8 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import torch_wkv6 as chunked  # noqa: E402
 
-from drwkv import ops, reference  # noqa: E402
+from drwkv import ops  # noqa: E402
+from drwkv.ops import reference  # noqa: E402
 
 SHAPES = {"train": (64, 60, 2, 64), "long": (8, 2048, 8, 64)}
 REF_TOKENS = {"train": 60, "long": 128}

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import torch
 
-from drwkv.reference import wkv4_initial_state
+from drwkv.ops.wkv4.reference import wkv4_initial_state
 
 
 def wkv4_chunked(k, v, w, u, state=None, chunk: int = 64):

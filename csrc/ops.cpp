@@ -1,12 +1,15 @@
 // The one place where drwkv's operator schemas are defined and bound to their CPU kernels.
-// Autograd and fake (meta) kernels are registered from Python in drwkv/ops.py.
+// Each op's kernels live in its folder, csrc/<op>/; its autograd, fake (meta) kernel and autocast rule are
+// registered from Python, in drwkv/ops/<op>/op.py.
 #include <Python.h>
 #include <torch/library.h>
 
-#include "norm_gate.h"
-#include "rwkv_step.h"
-#include "token_mix.h"
-#include "wkv.h"
+#include "norm_gate/norm_gate.h"
+#include "rwkv_step/rwkv_step.h"
+#include "token_mix/token_mix.h"
+#include "wkv4/wkv4.h"
+#include "wkv5/wkv5.h"
+#include "wkv6/wkv6.h"
 
 extern "C" {
 // `import drwkv._C` loads this shared library, which runs the TORCH_LIBRARY registrations below.

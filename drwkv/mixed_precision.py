@@ -3,11 +3,12 @@ a run, and the check that the CPU can make bf16 fast.
 
 Under ``torch.autocast("cpu", dtype=torch.bfloat16)`` the matrix products run in bf16, but a WKV
 recurrence must not: its state sums thousands of decayed terms, and bf16's 8-bit mantissa would lose
-them. So every ``drwkv::*`` op (the WKV kernels, the token-shift mix, the GroupNorm + gate) is registered to cast its
-floating inputs to float32 and run with autocast off. Its results come back in float32; autograd casts
+them. So every training op of ``drwkv.ops`` (the WKV kernels, the token-shift mix, the GroupNorm + gate)
+registers, in its own folder, the rule to cast its floating inputs to float32 and run with autocast off
+(``drwkv.ops._registration.register_float32_autocast``). Its results come back in float32; autograd casts
 their gradients back to each input's own dtype (bf16 for a matmul output, float32 for a parameter), so
-training sees no dtype mismatch. The wrappers in ``drwkv.ops`` and ``drwkv.token_mix`` accept mixed
-input dtypes while autocast is on, since the rule casts them.
+training sees no dtype mismatch. The ops' wrappers accept mixed input dtypes while autocast is on, since
+the rule casts them.
 
     with autocast_context("bf16"):        # or precision "fp32": a no-op context
         loss = model(...)                  # backward outside the context, as torch recommends
@@ -19,20 +20,10 @@ import warnings
 
 import torch
 
-from drwkv import _extension  # noqa: F401  (loads the C++ library, which defines torch.ops.drwkv)
-
 __all__ = ["PRECISIONS", "autocast_context", "autocast_enabled", "bf16_hardware", "check_precision",
            "warn_if_bf16_slow"]
 
 PRECISIONS = ("fp32", "bf16")
-
-# Every custom op of the library, forward and backward (a backward can be reached under autocast by
-# double backward or by an opcheck that calls it directly).
-_OPS = ("wkv4_forward", "wkv4_backward", "wkv5_forward", "wkv5_backward", "wkv6_forward", "wkv6_backward",
-        "token_mix_forward", "token_mix_backward", "group_norm_gate_forward", "group_norm_gate_backward")
-
-for _op in _OPS:
-    torch.library.register_autocast(f"drwkv::{_op}", "cpu", torch.float32)
 
 
 def autocast_enabled() -> bool:

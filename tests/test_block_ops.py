@@ -1,9 +1,9 @@
-"""The fused GroupNorm + SiLU gate (drwkv.norm_gate) against its definition in plain torch."""
+"""The fused GroupNorm + SiLU gate (drwkv.ops.norm_gate) against its definition in plain torch."""
 import pytest
 import torch
 import torch.nn.functional as F
 
-from drwkv.norm_gate import group_norm_gate
+from drwkv.ops.norm_gate import group_norm_gate
 
 GN = torch.ops.drwkv.group_norm_gate_forward.default
 
@@ -68,3 +68,42 @@ def test_group_norm_gate_falls_back_for_other_dtypes_and_checks_shapes():
         GN(y, g, w, b, 5, 1e-5)
     with pytest.raises(RuntimeError, match="g must be"):
         GN(y, g[:3], w, b, 3, 1e-5)
+
+
+def gn_fake_inputs(mode, changed=None):
+    """Fake (traced) y, g, weight, bias of M=6, C=12; ``changed``: name -> other shape or dtype."""
+    shapes = {"y": (6, 12), "g": (6, 12), "weight": (12,), "bias": (12,)}
+    changed = changed or {}
+    with mode:
+        return [torch.empty(changed[n] if isinstance(changed.get(n), tuple) else s,
+                            dtype=changed[n] if isinstance(changed.get(n), torch.dtype) else torch.float32)
+                for n, s in shapes.items()]
+
+
+@pytest.mark.parametrize("name", ["y", "g", "weight", "bias"])
+@pytest.mark.parametrize("change", [(5,), torch.float16, torch.int64])
+def test_group_norm_gate_fake_refuses_what_the_kernel_refuses(name, change):
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    with pytest.raises(RuntimeError):
+        GN(*gn_fake_inputs(torch.device("cpu"), {name: change}), 3, 1e-5)
+    mode = FakeTensorMode()
+    args = gn_fake_inputs(mode, {name: change})
+    with mode, pytest.raises(RuntimeError, match=rf"group_norm_gate_forward: {name}\b"):
+        GN(*args, 3, 1e-5)
+
+
+def test_group_norm_gate_fakes_give_the_shapes_and_check_groups():
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    mode = FakeTensorMode()
+    y, g, w, b = gn_fake_inputs(mode)
+    backward = torch.ops.drwkv.group_norm_gate_backward.default
+    with mode:
+        out = GN(y, g, w, b, 3, 1e-5)
+        grads = backward(y, g, w, b, 3, 1e-5, torch.empty(6, 12))
+        with pytest.raises(RuntimeError, match="group_norm_gate_forward: C = 12 must be a multiple of groups = 5"):
+            GN(y, g, w, b, 5, 1e-5)
+        with pytest.raises(RuntimeError, match="group_norm_gate_backward: grad_out must have shape"):
+            backward(y, g, w, b, 3, 1e-5, torch.empty(6, 11))
+    assert out.shape == (6, 12) and [tuple(t.shape) for t in grads] == [(6, 12), (6, 12), (12,), (12,)]

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from drwkv.models import make_model
-from drwkv.models.fused import packing_order
+from drwkv.ops.rwkv_step import packing_order
 
 STATE_DIM, ACT_DIM = 5, 3
 RWKV_KINDS = ["drwkv4", "drwkv5", "drwkv6"]
@@ -224,3 +224,29 @@ def test_op_passes_opcheck():
     args = (f.params, f.packed, flat(state), rtg[:, 0], states[:, 0], timesteps[:, 0], actions[:, 0], timesteps[:, 0])
     torch.library.opcheck(torch.ops.drwkv.rwkv_step.default, args,
                           test_utils=("test_schema", "test_faketensor"))
+
+
+@pytest.mark.parametrize("corrupt", ["states", "returns_to_go", "timesteps", "actions", "dtype", "pairing"])
+def test_fake_step_refuses_what_the_op_refuses(corrupt):
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    model = model_of("drwkv6")
+    states, actions, rtg, timesteps = episode(batch=2, steps=1, dtype=torch.float64)
+    state = model.initial_state(2)
+    model.step(state, rtg[:, 0], states[:, 0], timesteps[:, 0], fused=True)
+    f = model._fused
+    inputs = {"returns_to_go": rtg[:, 0], "states": states[:, 0], "timesteps": timesteps[:, 0],
+              "actions": actions[:, 0], "action_timesteps": timesteps[:, 0]}
+    bad = {"states": ("states", states[:, 0, :-1]), "returns_to_go": ("returns_to_go", rtg[:1, 0]),
+           "timesteps": ("timesteps", timesteps[:1, 0]), "actions": ("actions", actions[:, 0, :-1]),
+           "dtype": ("states", states[:, 0].float()), "pairing": ("action_timesteps", None)}[corrupt]
+    inputs[bad[0]] = bad[1]
+    order = ("returns_to_go", "states", "timesteps", "actions", "action_timesteps")
+    step = torch.ops.drwkv.rwkv_step.default
+    with pytest.raises((ValueError, TypeError, RuntimeError)):
+        step(f.params, f.packed, flat(state), *(inputs[n] for n in order))
+    mode = FakeTensorMode()
+    fake = lambda t: None if t is None else mode.from_tensor(t)  # noqa: E731
+    with mode, pytest.raises(RuntimeError, match=r"(step|push_action|rwkv_step): "):
+        step([fake(p) for p in f.params], fake(f.packed), [fake(s) for s in flat(state)],
+             *(fake(inputs[n]) for n in order))

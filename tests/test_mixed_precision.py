@@ -16,7 +16,7 @@ from drwkv import ops
 from drwkv.mixed_precision import autocast_context, bf16_hardware, check_precision, warn_if_bf16_slow
 from drwkv.models import make_model
 from drwkv.models.config import KINDS
-from drwkv.token_mix import token_mix
+from drwkv.ops.token_mix import token_mix
 from drwkv.training.config import TrainConfig, config_from_args
 from drwkv.training.segments import Batch
 from drwkv.training.trainer import Trainer, masked_action_loss

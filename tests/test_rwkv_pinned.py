@@ -15,7 +15,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from drwkv import reference
+from drwkv.ops import reference
 from drwkv.models import load_model, make_model
 
 PINNED = Path(__file__).resolve().parent / "fixtures" / "rwkv_pinned.pt"

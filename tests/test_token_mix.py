@@ -1,8 +1,8 @@
-"""The fused token-shift mix (drwkv.token_mix) against its definition written with plain torch ops."""
+"""The fused token-shift mix (drwkv.ops.token_mix) against its definition written with plain torch ops."""
 import pytest
 import torch
 
-from drwkv.token_mix import token_mix
+from drwkv.ops.token_mix import token_mix
 
 
 def definition(x, prev, mix, lora):
@@ -67,3 +67,49 @@ def test_bad_shapes_raise():
         token_mix(x, prev, mix, l[:, :2])
     with pytest.raises(RuntimeError, match="prev must be"):
         token_mix(x, prev[:2], mix, l)
+
+
+def fake_inputs(mode, changed=None, lora=True):
+    """Fake (traced) x, prev, mix, lora of B=3, T=5, C=7, n=4; ``changed``: name -> other shape or dtype."""
+    shapes = {"x": (3, 5, 7), "prev": (3, 7), "mix": (4, 7), "lora": (4, 3, 5, 7)}
+    changed = changed or {}
+    with mode:
+        args = []
+        for name, shape in shapes.items():
+            change = changed.get(name)
+            if name == "lora" and not lora:
+                args.append(None)
+                continue
+            args.append(torch.empty(change if isinstance(change, tuple) else shape,
+                                    dtype=change if isinstance(change, torch.dtype) else torch.float32))
+    return args
+
+
+@pytest.mark.parametrize("name", ["x", "prev", "mix", "lora"])
+@pytest.mark.parametrize("change", [(2, 2), torch.float16, torch.int64])
+def test_fake_kernel_refuses_what_the_kernel_refuses(name, change):
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    forward = torch.ops.drwkv.token_mix_forward.default
+    real = [t for t in fake_inputs(torch.device("cpu"), {name: change})]
+    with pytest.raises(RuntimeError):
+        forward(*real)
+    mode = FakeTensorMode()
+    args = fake_inputs(mode, {name: change})
+    with mode, pytest.raises(RuntimeError, match=rf"token_mix_forward: {name}\b"):
+        forward(*args)
+
+
+@pytest.mark.parametrize("lora", [False, True])
+def test_fake_kernels_give_the_kernels_shapes(lora):
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    mode = FakeTensorMode()
+    x, prev, mix, l = fake_inputs(mode, lora=lora)
+    with mode:
+        out = torch.ops.drwkv.token_mix_forward.default(x, prev, mix, l)
+        grads = torch.ops.drwkv.token_mix_backward.default(x, prev, mix, l, torch.empty(4, 3, 5, 7))
+        with pytest.raises(RuntimeError, match=r"token_mix_backward: grad_out must have shape"):
+            torch.ops.drwkv.token_mix_backward.default(x, prev, mix, l, torch.empty(4, 3, 5))
+    assert out.shape == (4, 3, 5, 7)
+    assert [tuple(g.shape) for g in grads] == [(3, 5, 7), (3, 7), (4, 7), (4, 3, 5, 7) if lora else (0,)]

@@ -1,10 +1,11 @@
-"""The WKV4 C++ op (torch.ops.drwkv.wkv4_*) through drwkv.ops.wkv4, against drwkv.reference.wkv4."""
+"""The WKV4 C++ op (torch.ops.drwkv.wkv4_*) through drwkv.ops.wkv4, against drwkv/ops/wkv4/reference.py."""
 import math
 
 import pytest
 import torch
 
-from drwkv import ops, reference
+from drwkv import ops
+from drwkv.ops import reference
 
 F32_TOL = dict(rtol=1e-4, atol=1e-5)
 F64_TOL = dict(rtol=1e-10, atol=1e-12)

@@ -4,7 +4,8 @@ odd head sizes, non-contiguous inputs and NaN propagation."""
 import pytest
 import torch
 
-from drwkv import ops, reference
+from drwkv import ops
+from drwkv.ops import reference
 
 OPS = {"wkv5": (ops.wkv5, reference.wkv5), "wkv6": (ops.wkv6, reference.wkv6)}
 RAW_OPS = {"wkv5": torch.ops.drwkv.wkv5_forward.default, "wkv6": torch.ops.drwkv.wkv6_forward.default}

@@ -12,7 +12,7 @@
 #include <string>
 #include <vector>
 
-#include "wkv.h"
+#include "wkv4/wkv4.h"
 
 namespace {
 

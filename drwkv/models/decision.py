@@ -12,7 +12,7 @@ Two ways to run the same weights:
 
   For Decision-RWKV the state has a fixed size; for DT it is a key/value cache (or a token window).
   Stepping through an episode gives the actions of the parallel forward over it (tests/test_models.py).
-  Decision-RWKV steps run as one fused C++ op per action (``fused.py``) wherever it applies (CPU,
+  Decision-RWKV steps run as one fused C++ op per action (``drwkv.ops.rwkv_step``) wherever it applies (CPU,
   float32/float64, no active dropout); ``step(..., fused=False)`` runs the Python reference path.
   States are updated in place: always continue with the state a call returns.
 
@@ -33,7 +33,7 @@ from torch import nn
 
 from drwkv.models.config import ModelConfig
 from drwkv.models.embedding import ActionHead, TrajectoryEmbedding
-from drwkv.models.fused import FusedStep, fused_step_unavailable
+from drwkv.ops.rwkv_step import FusedStep, fused_step_unavailable
 from drwkv.models.rwkv import RWKVBackbone
 from drwkv.models.transformer import CausalSelfAttention, TransformerBackbone
 

@@ -27,12 +27,13 @@ import math
 import torch
 from torch import nn
 
-from drwkv import ops, reference
+from drwkv import ops
+from drwkv.ops import reference
 from drwkv.mixed_precision import autocast_enabled
 from drwkv.models.dropout import Dropout
 from drwkv.models.window import TokenWindow, window_step
-from drwkv.norm_gate import group_norm_gate
-from drwkv.token_mix import token_mix, token_shift
+from drwkv.ops.norm_gate import group_norm_gate
+from drwkv.ops.token_mix import token_mix, token_shift
 
 
 def layer_ratios(layer: int, n_layers: int) -> tuple[float, float]:
@@ -203,7 +204,7 @@ class MatrixTimeMix(nn.Module):
         r, k, v, g, w = self.mixed_inputs(x, prev)
         y, wkv_state = self.wkv(r.view(B, T, H, N), k.view(B, T, H, N), v.view(B, T, H, N), w,
                                 self.time_first, wkv_state)
-        # ln_x(y) * silu(g) in one fused op (drwkv.norm_gate); ln_x holds its parameters.
+        # ln_x(y) * silu(g) in one fused op (drwkv.ops.norm_gate); ln_x holds its parameters.
         y = group_norm_gate(y.reshape(B * T, C), g, self.ln_x.weight, self.ln_x.bias, H, self.ln_x.eps)
         return self.output(y).view(B, T, C), x[:, -1], wkv_state
 

@@ -18,7 +18,7 @@
 #include <cmath>
 #include <vector>
 
-#include "wkv.h"
+#include "wkv4/wkv4.h"
 
 namespace drwkv {
 namespace {

@@ -1,4 +1,4 @@
-// Declarations of drwkv's fused GroupNorm + SiLU gate (csrc/norm_gate.cpp): the output of the v5/v6 time
+// Declarations of drwkv's fused GroupNorm + SiLU gate (csrc/norm_gate/norm_gate.cpp): the output of the v5/v6 time
 // mix before its output projection, GroupNorm(y) * silu(g), in one pass forward and one backward.
 #pragma once
 #include <ATen/ATen.h>

@@ -4,7 +4,7 @@
 // makes one pass per row forward (statistics, affine map, gate) and one backward, recomputing the
 // statistics from y instead of storing them. Rows are cut into fixed chunks whose partial sums of the
 // weight and bias gradients are added in chunk order, so results do not depend on the thread count.
-#include "norm_gate.h"
+#include "norm_gate/norm_gate.h"
 
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>

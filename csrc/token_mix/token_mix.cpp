@@ -4,7 +4,7 @@
 // matrix products it feeds. Work items are batch rows (each needs only its own row and prev[b]); the
 // mix gradient is summed per row and then over rows in a fixed order, so results do not depend on the
 // thread count.
-#include "token_mix.h"
+#include "token_mix/token_mix.h"
 
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>

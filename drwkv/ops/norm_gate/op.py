@@ -4,33 +4,40 @@
 consecutive channels, normalised by the group's mean and biased variance (``eps`` inside the square
 root), scaled and shifted per channel. torch's GroupNorm kernels are written for images (few rows, many
 pixels per channel); at the training shapes (M = B*T tokens of C = 128) its backward cost more than the
-WKV forward. The C++ op (csrc/norm_gate.cpp) makes one pass per row forward and one backward, and
+WKV forward. The C++ op (csrc/norm_gate/) makes one pass per row forward and one backward, and
 recomputes the group statistics from y instead of storing them. Under CPU autocast it runs in float32
 (its inputs are cast), like the WKV ops.
 """
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 
-from drwkv import _extension  # noqa: F401  (loads the C++ library, which defines torch.ops.drwkv)
 from drwkv.mixed_precision import autocast_enabled
+from drwkv.ops._contract import KERNEL_DTYPES, check_contract, check_rank_of
+from drwkv.ops._registration import kernel, register_float32_autocast
+from drwkv.ops.norm_gate import reference
 
 __all__ = ["group_norm_gate"]
 
-_KERNEL_DTYPES = (torch.float32, torch.float64)
 
-_forward = torch.ops.drwkv.group_norm_gate_forward.default
-_backward = torch.ops.drwkv.group_norm_gate_backward.default
+def _layout(op, y, g, weight, bias, groups) -> dict[str, tuple]:
+    """The contract the C++ kernel checks (csrc/norm_gate/norm_gate.cpp): shapes from y's."""
+    check_rank_of(op, "y", y, 2, "(M,C)")
+    M, C = y.shape
+    torch._check(groups > 0 and C % groups == 0, lambda: f"{op}: C = {C} must be a multiple of groups = {groups}")
+    return {"y": (y, (M, C)), "g": (g, (M, C)), "weight": (weight, (C,)), "bias": (bias, (C,))}
+
 
 @torch.library.register_fake("drwkv::group_norm_gate_forward")
-def _fake_forward(y, g, weight, bias, groups, eps):
-    torch._check(y.dim() == 2 and g.shape == y.shape, lambda: "group_norm_gate: y and g must be (M,C)")
+def _forward_fake(y, g, weight, bias, groups, eps):
+    check_contract("group_norm_gate_forward", _layout("group_norm_gate_forward", y, g, weight, bias, groups))
     return y.new_empty(y.shape)
 
 
 @torch.library.register_fake("drwkv::group_norm_gate_backward")
-def _fake_backward(y, g, weight, bias, groups, eps, grad_out):
+def _backward_fake(y, g, weight, bias, groups, eps, grad_out):
+    layout = _layout("group_norm_gate_backward", y, g, weight, bias, groups)
+    check_contract("group_norm_gate_backward", {**layout, "grad_out": (grad_out, layout["y"][1])})
     return y.new_empty(y.shape), g.new_empty(g.shape), weight.new_empty(weight.shape), bias.new_empty(bias.shape)
 
 
@@ -46,7 +53,10 @@ def _autograd_backward(ctx, grad_out):
     return grad_y, grad_g, grad_weight, grad_bias, None, None
 
 
+_forward = kernel("group_norm_gate_forward")
+_backward = kernel("group_norm_gate_backward")
 torch.library.register_autograd("drwkv::group_norm_gate_forward", _autograd_backward, setup_context=_setup_context)
+register_float32_autocast("group_norm_gate_forward", "group_norm_gate_backward")
 
 
 def group_norm_gate(y: torch.Tensor, g: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, groups: int,
@@ -54,7 +64,7 @@ def group_norm_gate(y: torch.Tensor, g: torch.Tensor, weight: torch.Tensor, bias
     """``F.group_norm(y, groups, weight, bias, eps) * F.silu(g)`` for y, g (M, C)."""
     tensors = (y, g, weight, bias)
     if all(t.device.type == "cpu" for t in tensors) and (
-            autocast_enabled() or (y.dtype in _KERNEL_DTYPES and all(t.dtype == y.dtype for t in tensors))):
+            autocast_enabled() or (y.dtype in KERNEL_DTYPES and all(t.dtype == y.dtype for t in tensors))):
         return _forward(y, g, weight, bias, groups, eps)
     # Other dtypes and devices: the same function from torch ops.
-    return F.group_norm(y, groups, weight, bias, eps) * F.silu(g)
+    return reference.group_norm_gate(y, g, weight, bias, groups, eps)

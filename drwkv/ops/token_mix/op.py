@@ -3,32 +3,42 @@
 Every RWKV projection reads ``lerp(x_{t-1}, x_t, weight)``, with one weight per projection: a static
 per-channel ``mix`` (n, C) or, in v6, ``mix - lora`` with a data-dependent ``lora`` (n, B, T, C). This
 computes all n at once from x (B,T,C) and ``prev`` (B,C), the token before x[:, 0] (None = zeros), and
-returns (n, B, T, C), ready for a batched matmul. Its C++ backward (csrc/token_mix.cpp) makes one pass
+returns (n, B, T, C), ready for a batched matmul. Its C++ backward (csrc/token_mix/) makes one pass
 over the output gradient; the unfused autograd graph made several over (n,B,T,C) tensors, which at the
-training shapes cost more than the projections themselves.
+training shapes cost more than the projections themselves. Under CPU autocast it runs in float32.
 """
 from __future__ import annotations
 
 import torch
 
-from drwkv import _extension  # noqa: F401  (loads the C++ library, which defines torch.ops.drwkv)
 from drwkv.mixed_precision import autocast_enabled
+from drwkv.ops._contract import KERNEL_DTYPES, check_contract, check_rank_of
+from drwkv.ops._registration import kernel, register_float32_autocast
+from drwkv.ops.token_mix import reference
+from drwkv.ops.token_mix.reference import token_shift
 
 __all__ = ["token_mix", "token_shift"]
 
-_KERNEL_DTYPES = (torch.float32, torch.float64)
 
-_forward = torch.ops.drwkv.token_mix_forward.default
-_backward = torch.ops.drwkv.token_mix_backward.default
+def _layout(op, x, prev, mix, lora) -> dict[str, tuple]:
+    """The contract the C++ kernel checks (csrc/token_mix/token_mix.cpp): shapes from x's and mix's."""
+    check_rank_of(op, "x", x, 3, "(B,T,C)")
+    check_rank_of(op, "mix", mix, 2, "(n,C)")
+    B, T, C = x.shape
+    n = mix.shape[0]
+    return {"x": (x, (B, T, C)), "prev": (prev, (B, C)), "mix": (mix, (n, C)), "lora": (lora, (n, B, T, C))}
 
 
 @torch.library.register_fake("drwkv::token_mix_forward")
-def _fake_forward(x, prev, mix, lora):
+def _forward_fake(x, prev, mix, lora):
+    check_contract("token_mix_forward", _layout("token_mix_forward", x, prev, mix, lora))
     return x.new_empty((mix.shape[0], *x.shape))
 
 
 @torch.library.register_fake("drwkv::token_mix_backward")
-def _fake_backward(x, prev, mix, lora, grad_out):
+def _backward_fake(x, prev, mix, lora, grad_out):
+    layout = _layout("token_mix_backward", x, prev, mix, lora)
+    check_contract("token_mix_backward", {**layout, "grad_out": (grad_out, layout["lora"][1])})
     grad_lora = torch.empty_like(lora) if lora is not None else x.new_empty((0,))
     return torch.empty_like(x), torch.empty_like(prev), torch.empty_like(mix), grad_lora
 
@@ -45,14 +55,10 @@ def _autograd_backward(ctx, grad_out):
     return grad_x, grad_prev, grad_mix, grad_lora if lora is not None else None
 
 
+_forward = kernel("token_mix_forward")
+_backward = kernel("token_mix_backward")
 torch.library.register_autograd("drwkv::token_mix_forward", _autograd_backward, setup_context=_setup_context)
-
-
-def token_shift(x: torch.Tensor, prev: torch.Tensor | None) -> torch.Tensor:
-    """The previous token's input at every position, (B,T,C): x shifted one token back, ``prev`` (B,C)
-    first (None = zeros)."""
-    first = x.new_zeros(x.shape[0], 1, x.shape[2]) if prev is None else prev.unsqueeze(1)
-    return torch.cat([first, x[:, :-1]], dim=1)
+register_float32_autocast("token_mix_forward", "token_mix_backward")
 
 
 def token_mix(x: torch.Tensor, prev: torch.Tensor | None, mix: torch.Tensor,
@@ -63,10 +69,8 @@ def token_mix(x: torch.Tensor, prev: torch.Tensor | None, mix: torch.Tensor,
         prev = x.new_zeros(B, C)
     if mix.dim() != 2:
         mix = mix.reshape(-1, C)
-    if x.device.type == "cpu" and (x.dtype in _KERNEL_DTYPES or autocast_enabled()):
-        # Under autocast the op's rule casts every input to float32 (drwkv.mixed_precision).
+    if x.device.type == "cpu" and (x.dtype in KERNEL_DTYPES or autocast_enabled()):
+        # Under autocast the op's rule casts every input to float32.
         return _forward(x, prev, mix, lora)
     # Other dtypes and devices: the same function from plain torch ops (slower, autograd's backward).
-    s = token_shift(x, prev)
-    weight = mix.view(-1, 1, 1, C) if lora is None else mix.view(-1, 1, 1, C) - lora
-    return s + (x - s) * weight
+    return reference.token_mix(x, prev, mix, lora)

@@ -1,28 +1,29 @@
-// WKV5 and WKV6 CPU kernels (forward and backward): argument checks, allocation, the OpenMP loop over
-// (batch, head) pairs, and dispatch on dtype and head size. The per-pair recurrences are in wkv6_kernel.h.
+// The matrix-state WKV ops (WKV5, WKV6) on whole tensors: argument checks, allocation, the OpenMP loop over
+// (batch, head) pairs, and dispatch on dtype and head size, around the per-pair recurrences of kernel.h.
+// wkv5/wkv5.cpp and wkv6/wkv6.cpp each instantiate one decay kind (PER_TOKEN_DECAY false, true).
+#pragma once
+
+#include <ATen/ATen.h>
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 
 #include <algorithm>
 #include <array>
+#include <tuple>
 #include <type_traits>
 #include <vector>
 
-#include "wkv.h"
-#include "wkv6_kernel.h"
+#include "common/aligned_buffer.h"
+#include "wkv6/kernel.h"
 
 namespace drwkv {
-namespace {
-
-using wkv56::AlignedBuffer;
-using wkv56::dispatch_head_size;
-using wkv56::Inputs;
+namespace wkv56 {
 
 // Below this many state-element updates (pairs * T * N * N) a call runs on the calling thread: the
 // recurrent inference step (T = 1) must not pay for starting an OpenMP region.
 constexpr int64_t kParallelWork = int64_t(1) << 16;
 
-void check_tensor(const char* op, const char* name, const at::Tensor& t, const at::Tensor& ref) {
+inline void check_tensor(const char* op, const char* name, const at::Tensor& t, const at::Tensor& ref) {
   TORCH_CHECK(t.defined(), op, ": ", name, " is undefined");
   TORCH_CHECK(t.device().is_cpu(), op, ": ", name, " must be a CPU tensor, got ", t.device());
   TORCH_CHECK(t.scalar_type() == at::kFloat || t.scalar_type() == at::kDouble, op, ": ", name,
@@ -31,14 +32,14 @@ void check_tensor(const char* op, const char* name, const at::Tensor& t, const a
               " but r has ", ref.scalar_type());
 }
 
-void check_shape(const char* op, const char* name, const at::Tensor& t, at::IntArrayRef expected,
+inline void check_shape(const char* op, const char* name, const at::Tensor& t, at::IntArrayRef expected,
                  const char* layout) {
   TORCH_CHECK(t.sizes() == expected, op, ": ", name, " must be ", layout, " = ", expected, ", got ",
               t.sizes());
 }
 
 // Checks every argument; returns (B, T, H, N).
-std::array<int64_t, 4> check_args(const char* op, bool per_token_decay, const at::Tensor& r,
+inline std::array<int64_t, 4> check_args(const char* op, bool per_token_decay, const at::Tensor& r,
                                   const at::Tensor& k, const at::Tensor& v, const at::Tensor& w,
                                   const at::Tensor& u, const at::Tensor& state) {
   check_tensor(op, "r", r, r);
@@ -102,7 +103,7 @@ std::tuple<at::Tensor, at::Tensor> forward(const char* op, const at::Tensor& r_,
             const int64_t b = p / H, h = p % H;
             scalar_t* S = sp + p * N * N;
             std::copy(in.state + p * N * N, in.state + (p + 1) * N * N, S);
-            wkv56::forward_pair<scalar_t, NC, PER_TOKEN_DECAY>(in, b, h, yp, S, scratch.data(),
+            forward_pair<scalar_t, NC, PER_TOKEN_DECAY>(in, b, h, yp, S, scratch.data(),
                                                                scratch.data() + AlignedBuffer<scalar_t>::round_up(N));
           });
     });
@@ -112,7 +113,7 @@ std::tuple<at::Tensor, at::Tensor> forward(const char* op, const at::Tensor& r_,
 
 // Sums a contiguous (B,H,N) tensor over b, in order b = 0, 1, ...: unlike a library reduction, the
 // summation order can never depend on the thread count.
-at::Tensor sum_over_batch(const at::Tensor& parts) {
+inline at::Tensor sum_over_batch(const at::Tensor& parts) {
   const int64_t B = parts.size(0), HN = parts.size(1) * parts.size(2);
   at::Tensor total = at::zeros({parts.size(1), parts.size(2)}, parts.options());
   AT_DISPATCH_FLOATING_TYPES(parts.scalar_type(), "sum_over_batch", [&] {
@@ -154,13 +155,13 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
       constexpr int NC = decltype(nc)::value;
       for_each_pair(
           B * H, 3 * B * H * T * N * N,
-          [&] { return AlignedBuffer<scalar_t>(wkv56::Scratch<scalar_t>::size(T, N)); },
+          [&] { return AlignedBuffer<scalar_t>(Scratch<scalar_t>::size(T, N)); },
           [&](int64_t p, AlignedBuffer<scalar_t>& buf) {
             const int64_t b = p / H, h = p % H;
-            const auto sc = wkv56::Scratch<scalar_t>::carve(buf.data(), T, N);
-            wkv56::Grads<scalar_t> g{drp, dkp, dvp, PER_TOKEN_DECAY ? dwp : dwp + p * N, dup + p * N,
+            const auto sc = Scratch<scalar_t>::carve(buf.data(), T, N);
+            Grads<scalar_t> g{drp, dkp, dvp, PER_TOKEN_DECAY ? dwp : dwp + p * N, dup + p * N,
                                      dsp + p * N * N};
-            wkv56::backward_pair<scalar_t, NC, PER_TOKEN_DECAY>(in, gyp, b, h, g, sc);
+            backward_pair<scalar_t, NC, PER_TOKEN_DECAY>(in, gyp, b, h, g, sc);
           });
     });
   });
@@ -169,30 +170,5 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
   return {dr, dk, dv, dw, du, ds};
 }
 
-}  // namespace
-
-std::tuple<at::Tensor, at::Tensor> wkv5_forward(const at::Tensor& r, const at::Tensor& k, const at::Tensor& v,
-                                                const at::Tensor& w, const at::Tensor& u,
-                                                const at::Tensor& state) {
-  return forward<false>("wkv5", r, k, v, w, u, state);
-}
-
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> wkv5_backward(
-    const at::Tensor& r, const at::Tensor& k, const at::Tensor& v, const at::Tensor& w, const at::Tensor& u,
-    const at::Tensor& state, const at::Tensor& grad_y, const at::Tensor& grad_state) {
-  return backward<false>("wkv5", r, k, v, w, u, state, grad_y, grad_state);
-}
-
-std::tuple<at::Tensor, at::Tensor> wkv6_forward(const at::Tensor& r, const at::Tensor& k, const at::Tensor& v,
-                                                const at::Tensor& w, const at::Tensor& u,
-                                                const at::Tensor& state) {
-  return forward<true>("wkv6", r, k, v, w, u, state);
-}
-
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> wkv6_backward(
-    const at::Tensor& r, const at::Tensor& k, const at::Tensor& v, const at::Tensor& w, const at::Tensor& u,
-    const at::Tensor& state, const at::Tensor& grad_y, const at::Tensor& grad_state) {
-  return backward<true>("wkv6", r, k, v, w, u, state, grad_y, grad_state);
-}
-
+}  // namespace wkv56
 }  // namespace drwkv

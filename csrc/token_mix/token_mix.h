@@ -1,4 +1,4 @@
-// Declarations of drwkv's fused token-shift mix (csrc/token_mix.cpp): the RWKV input of every projection,
+// Declarations of drwkv's fused token-shift mix (csrc/token_mix/token_mix.cpp): the RWKV input of every projection,
 // lerp(x_{t-1}, x_t, weight), for n weights at once, with its own backward.
 #pragma once
 #include <ATen/ATen.h>

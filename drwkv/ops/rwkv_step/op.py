@@ -1,10 +1,11 @@
 """The fused recurrent step of a Decision-RWKV model: one C++ op per action (``torch.ops.drwkv.rwkv_step``).
 
 The Python step runs about 30 small PyTorch ops per layer, and at batch 1 nearly all of its time is per-op
-dispatch. The op (csrc/rwkv_step.cpp) runs the whole action - the embedding of a_{t-1}, R_t and s_t,
+dispatch. The op (csrc/rwkv_step/) runs the whole action - the embedding of a_{t-1}, R_t and s_t,
 every block, the action head - on weights packed once into the layout its matmul kernel streams, and
 updates the recurrent state in place. ``DecisionModel.step`` uses it by default where it applies; the
-Python path stays the reference (``step(..., fused=False)``).
+Python path stays the reference (``step(..., fused=False)``). The op is inference-only and takes float32 or
+float64 weights: it has no autograd and no autocast rule.
 
 The op receives the parameters on every call, in the order below (it checks each one's shape), and
 compares their version counters and storage with those recorded at packing: any change - an optimiser
@@ -19,7 +20,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from drwkv import _extension  # noqa: F401  (loads the C++ library, which defines torch.ops.drwkv)
+from drwkv.ops._contract import KERNEL_DTYPES
+from drwkv.ops._registration import kernel
 
 __all__ = ["FusedStep", "fused_step_unavailable", "packing_order"]
 
@@ -36,16 +38,37 @@ _TIME_MIX = {
 }
 _CHANNEL_MIX = ("ln2.weight", "ln2.bias", "ffn.mix", "ffn.key.weight", "ffn.value.weight", "ffn.receptance.weight")
 _VERSIONS = {"drwkv4": 4, "drwkv5": 5, "drwkv6": 6}
-_DTYPES = (torch.float32, torch.float64)
 
-_pack = torch.ops.drwkv.rwkv_pack.default
-_step = torch.ops.drwkv.rwkv_step.default
+_pack = kernel("rwkv_pack")
+_step = kernel("rwkv_step")
 
 
 @torch.library.register_fake("drwkv::rwkv_step")
 def _fake_step(params, packed, state, returns_to_go, observations, timesteps, actions, action_timesteps):
-    act_dim = params[len(_EMBEDDING) + 2].shape[0]  # head.proj.weight (A, C)
-    return observations.new_empty((observations.shape[0], act_dim))
+    """The contract of the inputs the C++ op checks (csrc/rwkv_step/step.cpp), sizes from the parameters
+    in packing order; the per-parameter shapes are checked where the weights are packed."""
+    dtype = params[0].dtype
+    state_dim = params[_EMBEDDING.index("state_proj.weight")].shape[1]  # (C, S)
+    act_dim = params[len(_EMBEDDING) + _HEAD.index("proj.weight")].shape[0]  # head.proj.weight (A, C)
+    torch._check(packed.dtype == torch.uint8 and packed.dim() == 1,
+                 lambda: "rwkv_step: packed must be the 1-D uint8 buffer rwkv_pack returns")
+    torch._check(dtype in KERNEL_DTYPES, lambda: f"rwkv_step: parameters must be float32 or float64, got {dtype}")
+    torch._check(observations.dim() == 2 and observations.shape[1] == state_dim,
+                 lambda: f"step: states must be (B, {state_dim}), got {tuple(observations.shape)}")
+    B = observations.shape[0]
+    torch._check(tuple(returns_to_go.shape) in ((B,), (B, 1)),
+                 lambda: f"step: returns_to_go must be (B,) with B={B}, got {tuple(returns_to_go.shape)}")
+    torch._check(timesteps.dim() == 1 and timesteps.shape[0] == B,
+                 lambda: f"step: timesteps must be (B,) with B={B}, got {tuple(timesteps.shape)}")
+    torch._check((actions is None) == (action_timesteps is None),
+                 lambda: "rwkv_step: actions and action_timesteps go together")
+    if actions is not None:
+        torch._check(tuple(actions.shape) == (B, act_dim),
+                     lambda: f"push_action: actions must be (B, {act_dim}) with B={B}, got {tuple(actions.shape)}")
+    for name, t in (("states", observations), ("returns_to_go", returns_to_go), ("actions", actions)):
+        torch._check(t is None or t.dtype == dtype,
+                     lambda: f"step: {name} must be {dtype} like the model, got {t.dtype}")
+    return observations.new_empty((B, act_dim))
 
 
 def packing_order(model) -> list[tuple[str, nn.Parameter]]:
@@ -67,7 +90,7 @@ def fused_step_unavailable(model) -> str | None:
     if c.wkv_impl != "ops":
         return f"wkv_impl={c.wkv_impl!r} asks for the Python reference loops"
     p = model.embedding.timestep.weight
-    if p.device.type != "cpu" or p.dtype not in _DTYPES:
+    if p.device.type != "cpu" or p.dtype not in KERNEL_DTYPES:
         return f"the fused step runs on CPU in float32/float64, the model is {p.dtype} on {p.device}"
     if model.training and any(m.p > 0 for m in model.modules() if isinstance(m, nn.Dropout)):
         return "dropout is active (model.train()); call model.eval()"

@@ -15,7 +15,7 @@
 // Every output element is computed by the same instructions in the same order whatever the number of
 // threads (threads only split the work into whole tiles or whole (batch, head) pairs), so results do not
 // depend on the thread count.
-#include "rwkv_step.h"
+#include "rwkv_step/rwkv_step.h"
 
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
@@ -28,13 +28,13 @@
 #include <memory>
 #include <utility>
 
-#include "wkv.h"
-#include "wkv6_kernel.h"
+#include "common/aligned_buffer.h"
+#include "common/simd.h"
+#include "wkv4/wkv4.h"
+#include "wkv6/kernel.h"
 
 namespace drwkv {
 namespace {
-
-using wkv56::Simd;
 
 // ----------------------------------------------------------------------------------------------------
 // Sizes
@@ -431,7 +431,7 @@ class Scratch {
  public:
   T* reserve(int64_t n) {
     if (n > capacity_) {
-      buffer_ = std::make_unique<wkv56::AlignedBuffer<T>>(n);
+      buffer_ = std::make_unique<AlignedBuffer<T>>(n);
       capacity_ = n;
     }
     used_ = 0;
@@ -439,19 +439,19 @@ class Scratch {
   }
   T* carve(int64_t n) {
     T* p = buffer_->data() + used_;
-    used_ += wkv56::AlignedBuffer<T>::round_up(n);
+    used_ += AlignedBuffer<T>::round_up(n);
     TORCH_INTERNAL_ASSERT(used_ <= capacity_);
     return p;
   }
 
  private:
-  std::unique_ptr<wkv56::AlignedBuffer<T>> buffer_;
+  std::unique_ptr<AlignedBuffer<T>> buffer_;
   int64_t capacity_ = 0, used_ = 0;
 };
 
 template <typename T>
 int64_t padded(int64_t n) {
-  return wkv56::AlignedBuffer<T>::round_up(n);
+  return AlignedBuffer<T>::round_up(n);
 }
 
 // ----------------------------------------------------------------------------------------------------
@@ -643,7 +643,7 @@ class Step {
         for (int64_t p = 0; p < pairs; ++p) pair(p, ew_, decay_);
       } else {
         at::parallel_for(0, pairs, 1, [&](int64_t p0, int64_t p1) {
-          wkv56::AlignedBuffer<T> buf(2 * padded<T>(N));
+          AlignedBuffer<T> buf(2 * padded<T>(N));
           for (int64_t p = p0; p < p1; ++p) pair(p, buf.data(), buf.data() + padded<T>(N));
         });
       }
