@@ -16,9 +16,9 @@ import json
 import gymnasium as gym
 
 import drwkv  # noqa: F401  (registers the D'Claw ids)
-from drwkv.datasets.registry import POLICY_DIR, policy_path
+from drwkv.datasets.policy_store import load_actor
+from drwkv.datasets.registry import POLICY_DIR
 from drwkv.datasets.rollouts import rollout
-from drwkv.datasets.sac_actor import SquashedGaussianActor
 from drwkv_envs import env_id
 
 
@@ -31,11 +31,10 @@ def main() -> None:
     args = parser.parse_args()
     print("| valve | reset noise (rad) | success | mean return |\n|---|---|---|---|")
     for valve in args.valves:
-        path = policy_path(f"dclaw-T{valve}", POLICY_DIR)
-        trained_on = json.loads(path.with_suffix(".json").read_text()).get("env_id")
+        trained_on = json.loads((POLICY_DIR / f"dclaw-T{valve}.json").read_text()).get("env_id")
         if trained_on != env_id(valve):
             raise SystemExit(f"dclaw-T{valve} was trained on {trained_on}, not {env_id(valve)}: retrain it first")
-        actor = SquashedGaussianActor.load(path)
+        actor = load_actor(f"dclaw-T{valve}")
         for noise in args.noise:
             result = rollout(lambda: gym.make(env_id(valve), reset_noise_scale=noise), actor, seed=args.seed,
                              episodes=args.episodes, sample=False, batch=10)

@@ -92,7 +92,7 @@ def _valves(requested: list[str], policy_dir: Path | None) -> list[int]:
     if requested == ["available"]:
         valves = available_dclaw_valves(policy_dir)
         if not valves:
-            raise SystemExit("no D'Claw expert is committed yet (drwkv/expert_policies/dclaw-T*.npz); "
+            raise SystemExit("no D'Claw expert is committed yet (drwkv/expert_policies/actors/dclaw.npz); "
                              "train one with `python -m drwkv.experts train dclaw-T0`")
         return valves
     try:
@@ -116,7 +116,7 @@ def _run(args) -> int:
         missing = [v for v in valves if v not in committed]
         if missing:
             raise SystemExit(
-                f"no committed SAC expert for valve(s) {missing} (drwkv/expert_policies/dclaw-T<k>.npz); "
+                f"no committed SAC expert for valve(s) {missing} (drwkv/expert_policies/actors/dclaw.npz); "
                 f"committed: {committed or 'none'}. Build those with `--valves available`, "
                 "or train the rest with `python -m drwkv.experts train dclaw-T<k>`")
         episodes = PAPER_DCLAW_EPISODES if args.paper else args.episodes

@@ -475,3 +475,66 @@ def test_dclaw_cli_builds_in_worker_processes(tmp_path):
     (built,) = (tmp_path / "a" / "datasets").glob("dclaw-T0-expert-2ep-seed0-*.hdf5")
     in_process = cached.dclaw_dataset(0, episodes=2, cache=tmp_path / "b", policy_dir=tmp_path)
     np.testing.assert_array_equal(read_d4rl(built).actions, in_process.actions)
+
+
+# --- the committed policies' packs ----------------------------------------------------------------------
+def _actor(seed: int, obs_dim: int = 5) -> SquashedGaussianActor:
+    rng = np.random.default_rng(seed)
+
+    def layer(n_out, n_in):
+        return rng.normal(size=(n_out, n_in)).astype(np.float32), rng.normal(size=n_out).astype(np.float32)
+
+    return SquashedGaussianActor(hidden=(layer(8, obs_dim),), mean=layer(2, 8), log_std=layer(2, 8),
+                                 action_low=-np.ones(2, np.float32), action_high=np.ones(2, np.float32))
+
+
+def test_policy_packs_store_every_actor_exactly_once_and_compactly(tmp_path):
+    from drwkv.datasets import policy_store
+
+    first = _actor(0)
+    nudged = SquashedGaussianActor(hidden=((first.hidden[0][0] * 1.001, first.hidden[0][1]),), mean=first.mean,
+                                   log_std=first.log_std, action_low=first.action_low, action_high=first.action_high)
+    actors = {"env-medium-snapshot-00000100": first, "env-medium-snapshot-00000200": nudged,
+              "env-medium": nudged, "env-expert": _actor(1), "other-expert": _actor(2, obs_dim=3)}
+    policy_store.save_actors(actors, tmp_path)
+    assert sorted(p.name for p in (tmp_path / "actors").iterdir()) == ["env.npz", "other.npz"]
+    for name, actor in actors.items():  # bit for bit, so dataset builds and their cache keys do not change
+        loaded = policy_store.load_actor(name, tmp_path)
+        assert loaded.fingerprint() == actor.fingerprint()
+        assert all(np.array_equal(a.view(np.uint32), b.view(np.uint32))
+                   for a, b in zip(loaded.arrays().values(), actor.arrays().values()))
+    with np.load(tmp_path / "actors" / "env.npz") as data:  # an ordinary npz
+        index = json.loads(str(data["index"]))
+    assert index["env-medium"] == {"same_as": "env-medium-snapshot-00000200"}
+    assert index["env-medium-snapshot-00000200"]["base"] == "env-medium-snapshot-00000100"
+    assert index["env-expert"]["base"] is None
+    # Same actors, same bytes (git sees no change); a rewrite with one actor fewer drops it.
+    before = (tmp_path / "actors" / "env.npz").read_bytes()
+    policy_store.save_actors({"env-expert": actors["env-expert"]}, tmp_path)
+    assert (tmp_path / "actors" / "env.npz").read_bytes() == before
+    policy_store.save_actors({}, tmp_path, remove=("env-medium-snapshot-00000100",))
+    assert policy_store.actor_names(tmp_path) == ["env-expert", "env-medium", "env-medium-snapshot-00000200",
+                                                  "other-expert"]
+    assert policy_store.load_actor("env-medium-snapshot-00000200", tmp_path).fingerprint() == nudged.fingerprint()
+    # A loose file is read first, and saving the name into its pack removes the loose file.
+    _actor(3).save(tmp_path / "env-expert.npz")
+    assert policy_store.load_actor("env-expert", tmp_path).fingerprint() == _actor(3).fingerprint()
+    policy_store.save_actor("env-expert", _actor(4), tmp_path)
+    assert not (tmp_path / "env-expert.npz").exists()
+    assert policy_store.load_actor("env-expert", tmp_path).fingerprint() == _actor(4).fingerprint()
+    with pytest.raises(FileNotFoundError, match="no actor 'env-random'"):
+        policy_store.load_actor("env-random", tmp_path)
+
+
+def test_every_committed_report_has_its_actor_and_no_checkpoint_is_packaged():
+    from drwkv.datasets import policy_store
+    from drwkv.datasets.registry import POLICY_DIR
+
+    reports = {p.stem: json.loads(p.read_text()) for p in POLICY_DIR.glob("*.json")}
+    names = policy_store.actor_names()
+    for name, report in reports.items():
+        assert policy_store.load_actor(name).fingerprint() == report["actor_sha256"], name
+        for snapshot in report.get("snapshots", []):
+            assert snapshot["policy"] in names
+    assert len(names) == len(reports) + sum(len(r.get("snapshots", [])) for r in reports.values())
+    assert sorted(p.name for p in POLICY_DIR.iterdir() if not p.name.endswith(".json")) == ["actors"]

@@ -1,6 +1,7 @@
 """Behaviour policies (SAC / TQC): the numpy actor export, tiny resumable training runs (a few hundred steps),
 level selection, status, and the command line over them."""
 import json
+import signal
 
 import gymnasium as gym
 import numpy as np
@@ -8,6 +9,7 @@ import pytest
 import torch
 
 from drwkv import experts
+from drwkv.datasets.policy_store import actor_names, load_actor
 from drwkv.datasets.sac_actor import SquashedGaussianActor
 from drwkv.experts import ExpertTrainConfig, LevelsConfig, callbacks, config as experts_config, levels
 from drwkv.experts.cli import main
@@ -44,14 +46,15 @@ def test_tiny_training_run_exports_evaluates_and_resumes(tmp_path):
     evaluation = report["evaluation"]
     assert evaluation["episodes"] == 2 and evaluation["deterministic"]["length_mean"] == 200
     assert {"deterministic", "sampled", "random"} <= evaluation.keys()
-    actor = SquashedGaussianActor.load(out / "Pendulum-v1.npz")
+    actor = load_actor("Pendulum-v1", out)
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*.npz")) == ["actors/Pendulum.npz"]
     assert report["actor_sha256"] == actor.fingerprint() and actor.obs_dim == 3
     # The same command with a larger budget resumes from the checkpoint instead of starting over.
     resumed = experts.train_expert(ExpertTrainConfig("Pendulum-v1", steps=300, **common))
     assert resumed["train_steps"] == 300 and len(resumed["commands_run"]) == 2
     assert json.loads((work / "progress.json").read_text())["steps"] == 300
     # Evaluation is seeded: re-evaluating the exported actor gives the same numbers.
-    again = experts.evaluate_actor("Pendulum-v1", SquashedGaussianActor.load(out / "Pendulum-v1.npz"), episodes=2)
+    again = experts.evaluate_actor("Pendulum-v1", load_actor("Pendulum-v1", out), episodes=2)
     assert again["deterministic"] == resumed["evaluation"]["deterministic"]
 
 
@@ -142,8 +145,9 @@ def test_levels_pick_expert_and_medium_by_full_evaluation(tmp_path, monkeypatch)
     assert [s["policy"] for s in medium["snapshots"]] == [f"Pendulum-v1-medium-snapshot-{k:08d}"
                                                           for k in (100, 200, 300)]
     assert not (out / "Pendulum-v1-medium-snapshot-00999999.npz").exists()
-    for name in ("Pendulum-v1-expert", "Pendulum-v1-medium", "Pendulum-v1-medium-snapshot-00000200"):
-        assert (out / f"{name}.npz").is_file()
+    assert actor_names(out) == ["Pendulum-v1-expert", "Pendulum-v1-medium",
+                                *(f"Pendulum-v1-medium-snapshot-{k:08d}" for k in (100, 200, 300)), "run"]
+    assert load_actor("Pendulum-v1-medium", out).fingerprint() == medium["actor_sha256"]
     snapshot = SquashedGaussianActor.load(work / "snapshots" / "step00000400.npz")
     assert expert["actor_sha256"] == snapshot.fingerprint()
     assert medium["fraction_of_expert_return"] == pytest.approx(100.0 / 300.0)
@@ -193,7 +197,7 @@ def test_levels_take_the_medium_from_a_second_run(tmp_path, monkeypatch):
                                                                        "run_folder": "second"}
     assert medium["actor_sha256"] == SquashedGaussianActor.load(second / "snapshots" / "step00000300.npz").fingerprint()
     assert [s["policy"] for s in medium["snapshots"]] == [f"Pendulum-v1-medium-snapshot-{k:08d}" for k in (100, 200, 300)]
-    replay_first = SquashedGaussianActor.load(out / "Pendulum-v1-medium-snapshot-00000100.npz")
+    replay_first = load_actor("Pendulum-v1-medium-snapshot-00000100", out)
     assert replay_first.fingerprint() == SquashedGaussianActor.load(second / "snapshots" / "step00000100.npz").fingerprint()
     assert medium["fraction_of_expert_return"] == pytest.approx(95.0 / 300.0)
     assert 0 < medium["train_seconds"] <= json.loads((second / "progress.json").read_text())["train_seconds"]
@@ -202,24 +206,29 @@ def test_levels_take_the_medium_from_a_second_run(tmp_path, monkeypatch):
 
 def test_tqc_run_resumes_from_a_weights_only_checkpoint_and_shows_in_status(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("DRWKV_CACHE", str(tmp_path / "cache"))
-    out = tmp_path / "policies"
+    out, runs = tmp_path / "policies", tmp_path / "expert_runs"
     common = ["--algo", "tqc", "--name", "loco", "--out-dir", str(out), "--learning-starts", "50",
               "--batch-size", "16", "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "1",
-              "--snapshot-every", "100", "--quick-eval-episodes", "1", "--commit-checkpoints"]
-    main(["train", "Pendulum-v1", "--steps", "200", *common])
-    committed = out / "runs" / "loco-seed0"
+              "--snapshot-every", "100", "--quick-eval-episodes", "1", "--commit-checkpoints", "--runs-dir", str(runs)]
+    calls = iter(range(1, 10_000))  # a SIGINT at step 200: the run is unfinished, its committed copy stays
+    monkeypatch.setattr(callbacks, "pending", lambda: signal.SIGINT if next(calls) == 200 else None)
+    assert main(["train", "Pendulum-v1", "--steps", "300", *common]) == 130
+    committed = runs / "loco-seed0"
     assert (committed / "model.zip").is_file() and not (committed / "replay_buffer.pkl").exists()
     assert json.loads((committed / "progress.json").read_text())["algo"] == "tqc"
-    report = json.loads((out / "loco.json").read_text())
-    assert report["algorithm"].startswith("TQC (sb3-contrib")
-    # A fresh machine: no cache, only the committed weights-only copy. The run goes on with a fresh buffer.
+    assert not (out / "loco.json").exists()
+    # A fresh machine: no cache, only the committed weights-only copy. The run goes on with a fresh buffer,
+    # and once finished it deletes its committed copy.
     monkeypatch.setenv("DRWKV_CACHE", str(tmp_path / "fresh-cache"))
     main(["train", "Pendulum-v1", "--steps", "300", *common])
+    assert not committed.exists()
+    report = json.loads((out / "loco.json").read_text())
+    assert report["algorithm"].startswith("TQC (sb3-contrib") and report["actor_file"] == "actors/loco.npz"
     progress = json.loads((tmp_path / "fresh-cache" / "experts" / "loco-seed0" / "progress.json").read_text())
     assert progress["steps"] == 300 and len(progress["buffer_resets"]) == 1
     assert progress["buffer_resets"][0]["steps"] == 200
     capsys.readouterr()
-    rows = {row["run"]: row for row in experts.expert_runs_status()}
+    rows = {row["run"]: row for row in experts.expert_runs_status(runs_dir=runs)}
     assert rows["loco-seed0"]["steps"] == 300 and rows["loco-seed0"]["target_steps"] == 300
     assert rows["loco-seed0"]["latest_eval_steps"] == 300 and rows["loco-seed0"]["eta_hours"] == 0
     main(["status", "--plot", str(tmp_path / "curves.png")])

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from drwkv.datasets.reference_scores import reference_scores
-from drwkv.datasets.registry import DCLAW_VALVES, LOCOMOTION_IDS, POLICY_DIR, gym_id, make_env, policy_path
+from drwkv.datasets.policy_store import actor_names, has_actor, load_actor
+from drwkv.datasets.registry import DCLAW_VALVES, LOCOMOTION_IDS, POLICY_DIR, gym_id, make_env
 from drwkv.datasets.rollouts import RolloutResult, rollout
 from drwkv.datasets.sac_actor import SquashedGaussianActor
 from drwkv.datasets.trajectories import DatasetMetadata, TrajectoryDataset, concatenate
@@ -38,25 +39,25 @@ class Policy:
 
 
 def load_policy(name: str, policy_dir: Path | None = None, needed_for: str = "") -> Policy:
-    path = policy_path(name, policy_dir)
-    json_path = path.with_suffix(".json")
-    if not path.is_file():
+    json_path = Path(policy_dir or POLICY_DIR) / f"{name}.json"
+    if not has_actor(name, policy_dir):
         if name.startswith("dclaw"):
             train_hint = f"python -m drwkv.experts train {name} --stop-success 0.95"
         else:
             env = name.split("-")[0]
             train_hint = f"python -m drwkv.experts train {env} --name {name}"
         raise MissingPolicyError(
-            f"no committed policy {name!r} (looked for {path}){' for ' + needed_for if needed_for else ''}; "
+            f"no committed policy {name!r} (looked in {Path(policy_dir or POLICY_DIR)})"
+            f"{' for ' + needed_for if needed_for else ''}; "
             f"train one with `{train_hint} ...` (see docs/datasets.md), or build from the "
             "policies that exist (`python -m drwkv.data list`)"
         )
     report = json.loads(json_path.read_text()) if json_path.is_file() else {}
-    return Policy(name=name, actor=SquashedGaussianActor.load(path), report=report)
+    return Policy(name=name, actor=load_actor(name, policy_dir), report=report)
 
 
 def available_policies(policy_dir: Path | None = None) -> list[str]:
-    return sorted(path.stem for path in (policy_dir or POLICY_DIR).glob("*.npz"))
+    return actor_names(policy_dir)
 
 
 def available_dclaw_valves(policy_dir: Path | None = None) -> list[int]:

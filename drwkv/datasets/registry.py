@@ -2,7 +2,8 @@
 
 ``dclaw-T0`` .. ``dclaw-T9`` are the D'Claw valves (``drwkv/DClawTurnFixed-T{k}-v1``, registered on
 ``import drwkv``); ``hopper``, ``halfcheetah`` and ``walker2d`` are gymnasium's v5 locomotion tasks.
-Policies are committed as package data under ``drwkv/expert_policies/<policy name>.npz`` + ``.json``.
+Policies are committed as package data in ``drwkv/expert_policies/``: ``<policy name>.json`` (the measured
+numbers and the training command) and the actor in ``actors/<family>.npz`` (``drwkv.datasets.policy_store``).
 """
 from __future__ import annotations
 
@@ -40,7 +41,3 @@ def make_env(key: str, **kwargs) -> gym.Env:
     except gym.error.Error as error:
         raise RuntimeError(f"cannot create environment {env_id!r} for {key!r}: {error}") from error
 
-
-def policy_path(name: str, policy_dir: Path | None = None) -> Path:
-    """The committed actor file for a policy name such as 'dclaw-T0' or 'hopper-medium'."""
-    return (policy_dir or POLICY_DIR) / f"{name}.npz"

@@ -101,14 +101,20 @@ class SquashedGaussianActor:
         if not path.is_file():
             raise FileNotFoundError(f"actor file {str(path)!r} does not exist")
         with np.load(path) as data:
-            arrays = {key: data[key].astype(np.float32) for key in data.files}
+            arrays = {key: data[key] for key in data.files}
+        return cls.from_arrays(arrays, f"actor file {str(path)!r}")
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], source: str = "actor") -> "SquashedGaussianActor":
+        """The actor of ``arrays()``'s layout (``source`` names where they came from in errors)."""
+        arrays = {key: np.asarray(value).astype(np.float32) for key, value in arrays.items()}
         layers = sorted(int(key[len("hidden"):-len("_weight")]) for key in arrays
                         if key.startswith("hidden") and key.endswith("_weight"))
         required = {"action_low", "action_high", "mean_weight", "mean_bias", "log_std_weight", "log_std_bias"}
         if missing := required - arrays.keys():
-            raise ValueError(f"actor file {str(path)!r} lacks {sorted(missing)}")
+            raise ValueError(f"{source} lacks {sorted(missing)}")
         if layers != list(range(len(layers))) or not layers:
-            raise ValueError(f"actor file {str(path)!r} has hidden layers {layers}, expected 0..n-1")
+            raise ValueError(f"{source} has hidden layers {layers}, expected 0..n-1")
         return cls(
             hidden=tuple((arrays[f"hidden{i}_weight"], arrays[f"hidden{i}_bias"]) for i in layers),
             mean=(arrays["mean_weight"], arrays["mean_bias"]),

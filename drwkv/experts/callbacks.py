@@ -156,7 +156,7 @@ class Checkpoints(BaseCallback):
         record.checkpointed_at = progress["steps"]
         config = record.config
         if config.commit_checkpoints:
-            export_weights_only(record.workdir, committed_run_dir(config.name, config.seed, Path(config.out_dir)),
+            export_weights_only(record.workdir, committed_run_dir(config.name, config.seed, config.runs_dir),
                                 progress, config.env)
 
 

@@ -14,8 +14,11 @@ import time
 from pathlib import Path
 
 from drwkv.datasets.reference_scores import reference_scores
-from drwkv.datasets.registry import POLICY_DIR
 from drwkv.experts.evaluation import quick_return
+
+# Weights-only checkpoints of unfinished runs, committed so that another machine can resume them: beside the
+# package (in a checkout, the repository's expert_runs/), never inside it, so no wheel carries one.
+COMMITTED_RUNS_DIR = Path(__file__).resolve().parents[2] / "expert_runs"
 
 LOCK_FILE = "train.lock"  # held (flock) by the process training a run; `status` reads it as "running"
 
@@ -26,9 +29,9 @@ LOCK_FILE = "train.lock"  # held (flock) by the process training a run; `status`
 COMMITTED_SNAPSHOT_FRACTION = 0.6
 
 
-def committed_run_dir(name: str, seed: int, out_dir: Path | None = None) -> Path:
-    """Where a run's weights-only checkpoint is committed (model + optimiser, no replay buffer)."""
-    return Path(out_dir or POLICY_DIR) / "runs" / f"{name}-seed{seed}"
+def committed_run_dir(name: str, seed: int, runs_dir: str | Path | None = None) -> Path:
+    """Where an unfinished run's weights-only checkpoint is committed (model + optimiser, no replay buffer)."""
+    return Path(runs_dir or COMMITTED_RUNS_DIR) / f"{name}-seed{seed}"
 
 
 def save_checkpoint(model, workdir: Path, progress: dict) -> None:

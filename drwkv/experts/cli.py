@@ -15,8 +15,9 @@ import shlex
 import sys
 from pathlib import Path
 
-from drwkv.datasets.registry import POLICY_DIR, env_keys, gym_id, policy_path
-from drwkv.datasets.sac_actor import SquashedGaussianActor
+from drwkv.datasets.policy_store import load_actor
+from drwkv.datasets.registry import POLICY_DIR, env_keys, gym_id
+from drwkv.experts.checkpoints import COMMITTED_RUNS_DIR
 from drwkv.experts.config import DENSE_SNAPSHOT_WINDOW, LEVEL_CANDIDATES, ExpertTrainConfig, LevelsConfig
 from drwkv.experts.evaluation import evaluate_actor
 from drwkv.experts.levels import select_levels
@@ -28,6 +29,7 @@ from drwkv.training.interrupts import Interrupted
 DESCRIPTION = ("Behaviour policies for the datasets: SAC (stable-baselines3) or TQC (sb3-contrib) experts for "
                "the D'Claw valves and the locomotion tasks, their levels, status and evaluation.")
 CACHE_HELP = "cache root (default $DRWKV_CACHE or ~/.cache/drwkv)"
+RUNS_HELP = "committed weights-only checkpoints of unfinished runs (default: the checkout's expert_runs/)"
 
 
 def _add_train(sub) -> None:
@@ -38,7 +40,8 @@ def _add_train(sub) -> None:
     t.add_argument("--seed", type=int, default=0, help="SB3's seed; part of the run folder's name")
     t.add_argument("--workdir", help="checkpoint folder (default $DRWKV_CACHE/experts/<name>-seed<seed>)")
     t.add_argument("--cache-dir", help=CACHE_HELP)
-    t.add_argument("--out-dir", default=str(POLICY_DIR), help="where the actor .npz and .json go")
+    t.add_argument("--out-dir", default=str(POLICY_DIR),
+                   help="policy folder: the actor goes into its actors/<family>.npz, the report into <name>.json")
     t.add_argument("--checkpoint-every", type=int, default=10_000, help="steps between checkpoints")
     t.add_argument("--eval-episodes", type=int, default=50, help="final seeded evaluation episodes")
     t.add_argument("--eval-every", type=int, default=10_000,
@@ -59,7 +62,9 @@ def _add_train(sub) -> None:
     t.add_argument("--export-snapshots", action="store_true", help="commit-ready copies of the snapshots")
     t.add_argument("--commit-checkpoints", action="store_true",
                    help="at every checkpoint, also write a weights-only copy (no replay buffer) to "
-                        "<out-dir>/runs/<name>-seed<seed>, to commit; a fresh machine resumes from it")
+                        "<runs-dir>/<name>-seed<seed>, to commit while the run is unfinished: a fresh machine "
+                        "resumes from it; the run deletes it when it finishes")
+    t.add_argument("--runs-dir", default=str(COMMITTED_RUNS_DIR), help=RUNS_HELP)
     t.add_argument("--init-from", help="start from another run's networks (e.g. dclaw-T0: the valves "
                    "differ only in shape); fresh replay buffer and step count")
     t.add_argument("--algo", choices=ALGORITHMS, default="sac",
@@ -83,7 +88,8 @@ def _add_levels(sub) -> None:
     lv.add_argument("--seed", type=int, default=0, help="the run's --seed")
     lv.add_argument("--workdir", help="the run's folder (default $DRWKV_CACHE/experts/<run>-seed<seed>)")
     lv.add_argument("--cache-dir", help=CACHE_HELP)
-    lv.add_argument("--out-dir", default=str(POLICY_DIR), help="where the actors and their JSON go")
+    lv.add_argument("--runs-dir", default=str(COMMITTED_RUNS_DIR), help=RUNS_HELP)
+    lv.add_argument("--out-dir", default=str(POLICY_DIR), help="policy folder: actors/<env>.npz and the JSON reports")
     lv.add_argument("--eval-episodes", type=int, default=50, help="seeded episodes per full evaluation")
     lv.add_argument("--medium-run", help="take the medium (and medium-replay) from this second run of the env, "
                     "as D4RL did, e.g. when --run's return jumps past the medium band between snapshots")
@@ -100,6 +106,7 @@ def parser() -> argparse.ArgumentParser:
     _add_levels(sub)
     st = sub.add_parser("status", help="every run's steps, latest evaluated return and ETA")
     st.add_argument("--cache-dir", help=CACHE_HELP)
+    st.add_argument("--runs-dir", default=str(COMMITTED_RUNS_DIR), help=RUNS_HELP)
     st.add_argument("--json", action="store_true", help="print the rows as JSON")
     st.add_argument("--plot", metavar="PNG", help="also draw the runs' learning curves into this file")
     e = sub.add_parser("evaluate", help="evaluate a committed actor over seeded episodes")
@@ -132,14 +139,14 @@ def main(argv: list[str] | None = None) -> int:
     elif args.subcommand == "levels":
         select_levels(_config(LevelsConfig, args, argv))
     elif args.subcommand == "status":
-        rows = expert_runs_status(args.cache_dir)
+        rows = expert_runs_status(args.cache_dir, runs_dir=args.runs_dir)
         print(json.dumps(rows, indent=1) if args.json else status_table(rows))
         if args.plot:
             print(f"learning curves: {plot_learning_curves(rows, Path(args.plot))}", file=sys.stderr)
     elif args.subcommand == "evaluate":
         try:
             gym_id(args.env)
-            actor = SquashedGaussianActor.load(policy_path(args.name or args.env, Path(args.policy_dir)))
+            actor = load_actor(args.name or args.env, Path(args.policy_dir))
             print(json.dumps(evaluate_actor(args.env, actor, episodes=args.episodes), indent=1))
         except (ValueError, FileNotFoundError) as error:
             raise SystemExit(f"experts evaluate: {error}") from None

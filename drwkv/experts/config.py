@@ -12,6 +12,7 @@ from pathlib import Path
 
 from drwkv.datasets.reference_scores import reference_scores
 from drwkv.datasets.registry import POLICY_DIR, gym_id
+from drwkv.experts.checkpoints import COMMITTED_RUNS_DIR
 from drwkv.experts.sb3 import ALGORITHMS
 
 # --dense-snapshot-every applies while the latest snapshot's sampled return lies in this range, as fractions
@@ -71,6 +72,7 @@ class ExpertTrainConfig:
     dense_snapshot_every: int = 0
     export_snapshots: bool = False
     commit_checkpoints: bool = False
+    runs_dir: str = str(COMMITTED_RUNS_DIR)  # where commit_checkpoints writes, and a fresh machine resumes from
     init_from: str | None = None
     algo: str = "sac"
     learning_rate: float = 3e-4
@@ -130,6 +132,7 @@ class LevelsConfig:
     seed: int = 0
     workdir: str | None = None  # the run's folder, default from the cache or the committed copy
     cache_dir: str | None = None
+    runs_dir: str = str(COMMITTED_RUNS_DIR)
     out_dir: str = str(POLICY_DIR)
     eval_episodes: int = 50
     medium_run: str | None = None  # a second run of the env to take the medium (and medium-replay) from

@@ -15,7 +15,8 @@ import json
 from pathlib import Path
 
 from drwkv.datasets.cache import cache_dir
-from drwkv.datasets.registry import gym_id, policy_path
+from drwkv.datasets.policy_store import PACK_FOLDER, actor_names, family, save_actors
+from drwkv.datasets.registry import gym_id
 from drwkv.datasets.sac_actor import SquashedGaussianActor
 from drwkv.experts.checkpoints import committed_run_dir
 from drwkv.experts.config import LevelsConfig
@@ -27,12 +28,13 @@ MEDIUM_ACCEPTED = (0.25, 0.45)  # a medium outside this share of the expert's re
 LEVEL_KEY = "sampled_return_mean"  # the datasets hold sampled actions, so levels are judged on them
 
 
-def expert_run_folder(name: str, seed: int, cache: str | None = None, workdir: str | None = None) -> Path:
+def expert_run_folder(name: str, seed: int, cache: str | None = None, workdir: str | None = None,
+                      runs_dir: str | None = None) -> Path:
     """A run's folder: ``workdir``, else the cache's, else the committed weights-only copy."""
     if workdir:
         return Path(workdir)
     cached = cache_dir(cache) / "experts" / f"{name}-seed{seed}"
-    committed = committed_run_dir(name, seed)
+    committed = committed_run_dir(name, seed, runs_dir)
     return cached if (cached / "progress.json").is_file() or not (committed / "progress.json").is_file() \
         else committed
 
@@ -61,7 +63,7 @@ def _snapshot_report(config: LevelsConfig, run: str, progress: dict, snap: dict,
                           "quick_eval": {k: snap[k] for k in ("return_mean", "sampled_return_mean") if k in snap},
                           "run_commands": progress.get("commands", [])},
         "evaluation": evaluation,
-        "actor_file": policy_path(name, config.out_path).name,
+        "actor_file": f"{PACK_FOLDER}/{family(name)}.npz",
         "actor_sha256": actor.fingerprint(),
         "command": config.command,
     }
@@ -70,7 +72,7 @@ def _snapshot_report(config: LevelsConfig, run: str, progress: dict, snap: dict,
 def run_snapshots(config: LevelsConfig, run: str, seed: int, workdir: str | None) -> tuple[dict, list[dict]]:
     """A run's progress record and its snapshots on disk (by step), each with its run folder (``folder``)
     and a quick sampled return."""
-    folder = expert_run_folder(run, seed, config.cache_dir, workdir)
+    folder = expert_run_folder(run, seed, config.cache_dir, workdir, config.runs_dir)
     progress_path = folder / "progress.json"
     if not progress_path.is_file():
         raise SystemExit(f"levels: no run at {folder} (train it with `python -m drwkv.experts train "
@@ -142,7 +144,9 @@ def select_levels(config: LevelsConfig) -> dict:
         if not earlier:
             raise SystemExit(f"levels: the best snapshot of {config.run} is its first; train longer")
     medium, medium_candidates = _pick_medium(config, earlier, expert_return, evaluation.sampled)
-    reports = {role: _save_level(config, role, snap, run, run_progress, evaluation(snap))
+    actors = {f"{config.env}-{role}": _snapshot_actor(snap) for role, snap in (("expert", expert), ("medium", medium))}
+    reports = {role: _snapshot_report(config, run, run_progress, snap, f"{config.env}-{role}", role,
+                                      actors[f"{config.env}-{role}"], evaluation(snap))
                for role, snap, run, run_progress in (
                    ("expert", expert, config.run, progress),
                    ("medium", medium, config.medium_run or config.run, medium_progress))}
@@ -153,7 +157,11 @@ def select_levels(config: LevelsConfig) -> dict:
 
     reports["expert"]["candidates"] = candidate_rows(candidates)
     reports["medium"]["candidates"] = candidate_rows(medium_candidates)
-    reports["medium"]["snapshots"] = _save_medium_replay(config, earlier, medium)
+    reports["medium"]["snapshots"] = _medium_replay(config, earlier, medium, actors)
+    # The levels replace the env's old ones entirely: no stale medium-replay snapshot may stay behind.
+    stale = tuple(name for name in actor_names(config.out_path)
+                  if name.startswith(f"{config.env}-medium-snapshot-") and name not in actors)
+    save_actors(actors, config.out_path, remove=stale)
     reports["medium"]["fraction_of_expert_return"] = evaluation.sampled(medium) / expert_return
     for report in reports.values():
         (config.out_path / f"{report['name']}.json").write_text(json.dumps(report, indent=1) + "\n")
@@ -165,24 +173,17 @@ def select_levels(config: LevelsConfig) -> dict:
     return reports
 
 
-def _save_level(config: LevelsConfig, role: str, snap: dict, run: str, progress: dict, evaluation: dict) -> dict:
-    name = f"{config.env}-{role}"
-    actor = SquashedGaussianActor.load(snap["folder"] / "snapshots" / snap["file"])
-    actor.save(policy_path(name, config.out_path))
-    return _snapshot_report(config, run, progress, snap, name, role, actor, evaluation)
+def _snapshot_actor(snap: dict) -> SquashedGaussianActor:
+    return SquashedGaussianActor.load(snap["folder"] / "snapshots" / snap["file"])
 
 
-def _save_medium_replay(config: LevelsConfig, earlier: list[dict], medium: dict) -> list[dict]:
-    """The snapshots up to the medium, as ``<env>-medium-snapshot-<steps>``; they replace the env's old
-    ones entirely, so that no stale medium-replay snapshot stays behind."""
-    for old in config.out_path.glob(f"{config.env}-medium-snapshot-*.npz"):
-        old.unlink()
+def _medium_replay(config: LevelsConfig, earlier: list[dict], medium: dict, actors: dict) -> list[dict]:
+    """The snapshots up to the medium, added to ``actors`` as ``<env>-medium-snapshot-<steps>``."""
     exported = []
     for snap in earlier:
         if snap["steps"] <= medium["steps"]:
             name = f"{config.env}-medium-snapshot-{snap['steps']:08d}"
-            actor = SquashedGaussianActor.load(snap["folder"] / "snapshots" / snap["file"])
-            actor.save(policy_path(name, config.out_path))
+            actors[name] = _snapshot_actor(snap)
             exported.append({k: v for k, v in {**snap, "policy": name}.items() if k != "folder"})
     return exported
 

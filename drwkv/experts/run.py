@@ -15,7 +15,8 @@ import time
 from pathlib import Path
 
 from drwkv.datasets.cache import cache_dir
-from drwkv.datasets.registry import gym_id, make_env, policy_path
+from drwkv.datasets.policy_store import PACK_FOLDER, family, save_actors
+from drwkv.datasets.registry import gym_id, make_env
 from drwkv.datasets.sac_actor import SquashedGaussianActor
 from drwkv.experts.callbacks import run_callbacks
 from drwkv.experts.checkpoints import committed_run_dir, run_lock
@@ -49,13 +50,20 @@ def _train(config: ExpertTrainConfig, workdir: Path) -> dict:
         actor, evaluation = _train_until_confirmed(config, workdir, model, progress)
     finally:
         env.close()
-    return _export(config, workdir, model, progress, actor, evaluation)
+    report = _export(config, workdir, model, progress, actor, evaluation)
+    committed = committed_run_dir(config.name, config.seed, config.runs_dir)
+    if config.commit_checkpoints and committed.is_dir():
+        # A finished run needs no committed checkpoint: its work folder keeps the run, git history the copy.
+        shutil.rmtree(committed)
+        print(f"{config.name}: finished; removed its committed checkpoint {committed} (commit the removal)",
+              flush=True)
+    return report
 
 
 def open_run(config: ExpertTrainConfig, workdir: Path, env):
     """The model and progress record to continue: the work folder's checkpoint, else the committed
     weights-only copy, else another run's networks (``init_from``), else a fresh model."""
-    committed = committed_run_dir(config.name, config.seed, Path(config.out_dir))
+    committed = committed_run_dir(config.name, config.seed, config.runs_dir)
     if not (workdir / "model.zip").is_file() and (committed / "model.zip").is_file():
         # A fresh machine: continue from the committed weights-only checkpoint, with a fresh buffer.
         shutil.copytree(committed, workdir, dirs_exist_ok=True)
@@ -169,9 +177,9 @@ def _train_until_confirmed(config: ExpertTrainConfig, workdir: Path, model, prog
 
 def _export(config: ExpertTrainConfig, workdir: Path, model, progress: dict, actor: SquashedGaussianActor,
             evaluation: dict) -> dict:
-    """The actor file and its JSON report (with the snapshots' actors when ``export_snapshots``)."""
+    """The actor (in its pack) and its JSON report (with the snapshots' actors when ``export_snapshots``)."""
     out_dir = Path(config.out_dir)
-    actor_path = actor.save(policy_path(config.name, out_dir))
+    actors = {config.name: actor}
     report = {
         "name": config.name,
         "env": config.env,
@@ -185,7 +193,7 @@ def _export(config: ExpertTrainConfig, workdir: Path, model, progress: dict, act
         "stops_rejected_by_final_evaluation": progress.get("rejected_stops", []),
         "evaluations_during_training": progress.get("evaluations", []),
         "evaluation": evaluation,
-        "actor_file": actor_path.name,
+        "actor_file": f"{PACK_FOLDER}/{family(config.name)}.npz",
         "actor_sha256": actor.fingerprint(),
         "command": config.command,
         "commands_run": progress["commands"],
@@ -195,8 +203,9 @@ def _export(config: ExpertTrainConfig, workdir: Path, model, progress: dict, act
         report["snapshots"] = []
         for snap in snapshots:
             snap_name = f"{config.name}-snapshot-{snap['steps']:08d}"
-            SquashedGaussianActor.load(workdir / "snapshots" / snap["file"]).save(policy_path(snap_name, out_dir))
+            actors[snap_name] = SquashedGaussianActor.load(workdir / "snapshots" / snap["file"])
             report["snapshots"].append({**snap, "policy": snap_name})
+    save_actors(actors, out_dir)
     json_path = out_dir / f"{config.name}.json"
     json_path.write_text(json.dumps(report, indent=1) + "\n")
     det, success = evaluation["deterministic"], evaluation.get("success_rate")

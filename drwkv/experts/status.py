@@ -81,11 +81,12 @@ def levels_by_run(policy_dir: Path | None = None) -> dict[str, list[str]]:
     return taken
 
 
-def expert_runs_status(cache: str | None = None, policy_dir: Path | None = None) -> list[dict]:
+def expert_runs_status(cache: str | None = None, policy_dir: Path | None = None,
+                       runs_dir: str | None = None) -> list[dict]:
     """Every run in the cache, and every committed weights-only run not in the cache, with the committed
     levels taken from it."""
     found: dict[str, Path] = {}
-    for root in (committed_run_dir("x", 0).parent, cache_dir(cache) / "experts"):
+    for root in (committed_run_dir("x", 0, runs_dir).parent, cache_dir(cache) / "experts"):
         for progress_path in sorted(root.glob("*/progress.json")):
             found[progress_path.parent.name] = progress_path.parent  # the cache's copy wins
     taken = levels_by_run(policy_dir)
