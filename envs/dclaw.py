@@ -45,7 +45,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 
-from drwkv_envs import model as claw  # noqa: E402
+from drwkv_envs import mjcf as claw  # noqa: E402
 from drwkv_envs import task  # noqa: E402
 
 SUBSTEPS = 40

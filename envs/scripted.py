@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drwkv_envs.model import JOINT_RANGES, RESET_POSE
+from drwkv_envs.mjcf import JOINT_RANGES, RESET_POSE
 
 _LOW = np.array([r[0] for r in JOINT_RANGES])
 _HIGH = np.array([r[1] for r in JOINT_RANGES])

@@ -9,8 +9,8 @@ import h5py
 import numpy as np
 import pytest
 
-from drwkv import data as data_cli
-from drwkv.datasets import cached
+from drwkv.datasets import cli as data_cli
+from drwkv.datasets import catalog
 from drwkv.datasets import (
     DatasetError,
     DatasetMetadata,
@@ -354,10 +354,10 @@ def test_locomotion_builds_are_cached_and_deterministic(tmp_path):
                                                     {"steps": 300, "policy": "hopper-medium-snapshot-3"}]})
     write_policy(policies, "hopper-medium-snapshot-1", random_actor(11, 3, seed=1), {})
     write_policy(policies, "hopper-medium-snapshot-3", random_actor(11, 3, seed=3), {})
-    medium = cached.locomotion_dataset("hopper", "medium", steps=120, cache=cache, policy_dir=policies)
+    medium = catalog.locomotion_dataset("hopper", "medium", steps=120, cache=cache, policy_dir=policies)
     files = list((cache / "datasets").glob("hopper-medium-120steps-seed0-*.hdf5"))
     assert len(files) == 1
-    again = cached.locomotion_dataset("hopper", "medium", steps=120, cache=cache, policy_dir=policies)
+    again = catalog.locomotion_dataset("hopper", "medium", steps=120, cache=cache, policy_dir=policies)
     np.testing.assert_array_equal(again.observations, medium.observations)
     rebuilt = build_locomotion("hopper", "medium", steps=120, policy_dir=policies)
     np.testing.assert_array_equal(rebuilt.actions, medium.actions)
@@ -397,7 +397,7 @@ def test_medium_replay_rounding_to_whole_episodes_does_not_add_up(tmp_path):
 
 
 def test_locomotion_sizes_default_to_d4rl_and_size_builds_a_smaller_one(tmp_path, capsys, monkeypatch):
-    assert {(env, level): cached.locomotion_steps(env, level) for env in ("hopper", "halfcheetah", "walker2d")
+    assert {(env, level): catalog.locomotion_steps(env, level) for env in ("hopper", "halfcheetah", "walker2d")
             for level in ("medium", "medium-replay", "medium-expert")} == {
         ("hopper", "medium"): 1_000_000, ("hopper", "medium-replay"): 402_000, ("hopper", "medium-expert"): 2_000_000,
         ("halfcheetah", "medium"): 1_000_000, ("halfcheetah", "medium-replay"): 202_000,
@@ -419,7 +419,7 @@ def test_locomotion_sizes_default_to_d4rl_and_size_builds_a_smaller_one(tmp_path
     # Without --size the build asks for D4RL's size (not built here: a million steps).
     asked = []
     monkeypatch.setattr(data_cli, "locomotion_dataset", lambda env, level, steps, *a, **k: asked.append(steps) or
-                        cached.locomotion_dataset(env, level, 150, *a, **k))
+                        catalog.locomotion_dataset(env, level, 150, *a, **k))
     data_cli.main(["--cache-dir", str(cache), "--policy-dir", str(policies), "locomotion", "hopper", "medium"])
     assert asked == [1_000_000]
 
@@ -453,7 +453,7 @@ def test_dclaw_build_from_a_policy_is_deterministic(tmp_path):
     write_policy(tmp_path, "dclaw-T0", random_actor(21, 9, seed=4),
                  {"evaluation": {"random": {"return_mean": -700.0}, "deterministic": {"return_mean": 900.0},
                                  "sampled": {"return_mean": 800.0}}})
-    first = cached.dclaw_dataset(0, episodes=3, cache=tmp_path / "cache", policy_dir=tmp_path, batch=2)
+    first = catalog.dclaw_dataset(0, episodes=3, cache=tmp_path / "cache", policy_dir=tmp_path, batch=2)
     assert first.num_episodes == 3 and first.num_transitions == 120 and first.partial_tail_steps == 0
     np.testing.assert_array_equal(first.episode_lengths, [40, 40, 40])
     assert first.timeouts.sum() == 3 and not first.terminals.any()  # 40-step episodes end by time limit
@@ -461,7 +461,7 @@ def test_dclaw_build_from_a_policy_is_deterministic(tmp_path):
     assert first.metadata.env_id == "drwkv/DClawTurnFixed-T0-v1"
     assert (first.metadata.ref_min_score, first.metadata.ref_max_score) == (-700.0, 800.0)
     assert 0.0 <= first.metadata.extra["success_rate"] <= 1.0
-    rebuilt = cached.dclaw_dataset(0, episodes=3, cache=tmp_path / "other", policy_dir=tmp_path, batch=3)
+    rebuilt = catalog.dclaw_dataset(0, episodes=3, cache=tmp_path / "other", policy_dir=tmp_path, batch=3)
     for key in ("observations", "actions", "rewards", "timeouts"):
         np.testing.assert_array_equal(getattr(rebuilt, key), getattr(first, key), err_msg=key)
     # Episodes differ from each other (per-episode seeds), so the data is not one episode repeated.
@@ -473,7 +473,7 @@ def test_dclaw_cli_builds_in_worker_processes(tmp_path):
     data_cli.main(["--policy-dir", str(tmp_path), "--cache-dir", str(tmp_path / "a"), "dclaw", "--valves", "0",
                    "--episodes", "2", "--workers", "2"])
     (built,) = (tmp_path / "a" / "datasets").glob("dclaw-T0-expert-2ep-seed0-*.hdf5")
-    in_process = cached.dclaw_dataset(0, episodes=2, cache=tmp_path / "b", policy_dir=tmp_path)
+    in_process = catalog.dclaw_dataset(0, episodes=2, cache=tmp_path / "b", policy_dir=tmp_path)
     np.testing.assert_array_equal(read_d4rl(built).actions, in_process.actions)
 
 
@@ -538,3 +538,15 @@ def test_every_committed_report_has_its_actor_and_no_checkpoint_is_packaged():
             assert snapshot["policy"] in names
     assert len(names) == len(reports) + sum(len(r.get("snapshots", [])) for r in reports.values())
     assert sorted(p.name for p in POLICY_DIR.iterdir() if not p.name.endswith(".json")) == ["actors"]
+
+
+def test_data_list_folds_snapshots_and_its_table_rows_match_the_header(tmp_path, capsys):
+    import drwkv.data
+
+    assert drwkv.data.main is data_cli.main  # `python -m drwkv.data` is the datasets' command line
+    catalog.dclaw_dataset(0, episodes=1, cache=tmp_path, batch=1)
+    assert data_cli.main(["--cache-dir", str(tmp_path), "list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "hopper-medium-snapshot-* (18)" in lines[0] and "hopper-medium-snapshot-00010000" not in lines[0]
+    table = [line for line in lines if line.startswith("|")]
+    assert len(table) == 3 and len({line.count("|") for line in table}) == 1

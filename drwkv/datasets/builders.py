@@ -1,4 +1,5 @@
-"""Datasets made the way D4RL made its own: rollouts of committed SAC policies, actions sampled from them.
+"""Datasets made the way D4RL made its own: rollouts of committed behaviour policies (SAC experts for
+D'Claw, TQC for locomotion), actions sampled from them.
 
 D'Claw: ``dclaw-T{k}-expert``, episodes of the valve's expert. Locomotion (gymnasium v5):
 ``<env>-medium`` (rollouts of a policy at about a third of expert return), ``<env>-medium-replay``

@@ -1,9 +1,10 @@
-"""A SAC actor (MLP -> tanh-squashed Gaussian) evaluated with numpy alone.
+"""The actor of SAC and TQC (the same MLP -> tanh-squashed Gaussian) evaluated with numpy alone.
 
 Dataset builds sample actions from the behaviour policy's distribution, as D4RL did. Running the
 actor in numpy, batched over many environments, avoids torch's per-call overhead (a 256x256 MLP on one
 observation costs far more in dispatch than in arithmetic) and keeps the builds free of torch and
-stable-baselines3. The weights come from stable-baselines3's SAC actor (see ``drwkv.experts``).
+stable-baselines3. The weights come from stable-baselines3's SAC or sb3-contrib's TQC actor
+(``drwkv.experts.sb3.actor_from_sb3``).
 """
 from __future__ import annotations
 

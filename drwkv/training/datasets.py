@@ -6,7 +6,7 @@ from pathlib import Path
 
 from drwkv.datasets import TrajectoryDataset, read_d4rl, read_minari
 from drwkv.datasets.builders import LOCOMOTION_LEVELS
-from drwkv.datasets.cached import dclaw_dataset, locomotion_dataset
+from drwkv.datasets.catalog import dclaw_dataset, locomotion_dataset
 from drwkv.datasets.registry import LOCOMOTION_IDS
 from drwkv.datasets.tmaze import parse_name as tmaze_length, tmaze_dataset
 

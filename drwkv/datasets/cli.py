@@ -1,4 +1,5 @@
-"""Reproducible dataset builds into a cache folder (``--cache-dir`` > ``$DRWKV_CACHE`` > ``~/.cache/drwkv``).
+"""The datasets' command line, ``python -m drwkv.data``: reproducible builds into a cache folder
+(``--cache-dir`` > ``$DRWKV_CACHE`` > ``~/.cache/drwkv``), and a validator for D4RL / Minari files.
 
     python -m drwkv.data dclaw                       # 10 valves x 100 episodes (fails if an expert is missing)
     python -m drwkv.data dclaw --valves available    # every valve that has a committed expert
@@ -10,7 +11,7 @@
 
 Builds are deterministic: same policy file + same seed + same size = the same arrays. Cached files are
 keyed by all three (the policy by a hash of its weights), so changing an expert rebuilds its data.
-Python: ``drwkv.datasets.cached.dclaw_dataset(valve)`` / ``locomotion_dataset(env, level)`` load from the
+Python: ``drwkv.datasets.catalog.dclaw_dataset(valve)`` / ``locomotion_dataset(env, level)`` load from the
 cache or build; this module is only their command line.
 """
 from __future__ import annotations
@@ -18,7 +19,6 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -26,7 +26,7 @@ from pathlib import Path
 from drwkv.datasets.builders import (LOCOMOTION_LEVELS, MissingPolicyError, available_dclaw_valves,
                                      available_policies)
 from drwkv.datasets.cache import cache_dir
-from drwkv.datasets.cached import (DEFAULT_DCLAW_EPISODES, PAPER_DCLAW_EPISODES,
+from drwkv.datasets.catalog import (DEFAULT_DCLAW_EPISODES, PAPER_DCLAW_EPISODES,
                                    dclaw_dataset, locomotion_dataset, locomotion_steps)
 from drwkv.datasets.d4rl import read_d4rl
 from drwkv.datasets.minari import read_minari
@@ -36,6 +36,20 @@ from drwkv.datasets.trajectories import TrajectoryDataset
 
 TABLE_HEADER = ("| dataset | transitions | episodes | mean return | max return | mean normalised | build time |\n"
                 "|---|---|---|---|---|---|---|")
+
+
+FILE_TABLE_HEADER = TABLE_HEADER.replace("build time |\n", "build time | file |\n") + "---|"
+
+
+def policy_summary(names: list[str]) -> list[str]:
+    """Policy names with each run's snapshots folded into one entry: 'hopper-medium-snapshot-* (18)'."""
+    series: dict[str, int] = {}
+    for name in names:
+        stem, _, step = name.rpartition("-")
+        if stem.endswith("-snapshot") and step.isdigit():
+            series[stem] = series.get(stem, 0) + 1
+    folded = [name for name in names if name.rpartition("-")[0] not in series]
+    return sorted(folded + [f"{stem}-* ({count})" for stem, count in series.items()])
 
 
 def _row(dataset: TrajectoryDataset) -> str:
@@ -155,16 +169,13 @@ def _run(args) -> int:
                           "ref_min_score": dataset.metadata.ref_min_score,
                           "ref_max_score": dataset.metadata.ref_max_score}, indent=1))
     elif args.command == "list":
-        print("committed policies:", ", ".join(available_policies(args.policy_dir)) or "none")
+        print("committed policies:", ", ".join(policy_summary(available_policies(args.policy_dir))) or "none")
         folder = cache_dir(args.cache_dir) / "datasets"
         files = sorted(folder.glob("*.hdf5")) if folder.is_dir() else []
         print(f"cached datasets in {folder}:" + ("" if files else " none"))
         if files:
-            print(TABLE_HEADER)
+            print(FILE_TABLE_HEADER)
         for path in files:
-            print(_row(read_d4rl(path)), path.name)
+            print(f"{_row(read_d4rl(path))} {path.name} |")
     return 0
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,4 +1,5 @@
-"""Named datasets, loaded from the cache or built into it: ``dclaw_dataset``, ``locomotion_dataset``.
+"""The catalog of named datasets, each loaded from the cache or built into it: ``dclaw_dataset``
+(``dclaw-T<k>-expert``), ``locomotion_dataset`` (``<env>-medium``, ``-medium-replay``, ``-medium-expert``).
 
 Builds are deterministic: same policy file + same seed + same size = the same arrays. Cached files are
 keyed by all three (the policy by a hash of its weights), so changing an expert rebuilds its data. The
