@@ -110,19 +110,9 @@ def _contiguous_groups(file: h5py.File, context: str) -> list[tuple[int, str]]:
     return groups
 
 
-def read_minari(path: str | os.PathLike, name: str | None = None, env_id: str | None = None) -> TrajectoryDataset:
-    """Reads a local Minari dataset folder into a validated ``TrajectoryDataset``.
-
-    Episode boundaries are explicit in Minari, so every episode is complete. An episode whose last step
-    is neither terminated nor truncated is counted (``metadata.extra['unflagged_episode_ends']``),
-    reported with a warning, and marked as a timeout at its last step so the boundary survives.
-    ``env_id`` names the environment of a dataset whose metadata names none (or overrides it; the
-    recorded kwargs and time limit are kept only when it is the recorded id).
-    """
-    path = Path(path).expanduser()
-    data_dir = _data_dir(path)
+def _read_metadata(path: Path, data_dir: Path, context: str) -> dict:
+    """The folder's metadata.json, after checking the layout and the storage format."""
     metadata_path, hdf5_path = data_dir / "metadata.json", data_dir / "main_data.hdf5"
-    context = f"Minari dataset {str(path)!r}"
     if not path.is_dir():
         raise DatasetError(f"{context}: no such folder")
     layout = "a Minari folder has data/metadata.json and data/main_data.hdf5"
@@ -138,16 +128,15 @@ def read_minari(path: str | os.PathLike, name: str | None = None, env_id: str | 
                            "(Minari's default) is supported. Re-create the dataset with data_format='hdf5'")
     if not hdf5_path.is_file():
         raise DatasetError(f"{context}: missing {hdf5_path} ({layout})")
-    _check_spaces(metadata, context)
-    recorded_id, env_kwargs, max_episode_steps = _recorded_env(metadata, context)
-    if env_id is not None and env_id != recorded_id:
-        env_kwargs, max_episode_steps = {}, None  # the recorded settings belong to another environment
-    env_id = env_id or recorded_id
+    return metadata
 
+
+def _read_episodes(hdf5_path: Path, context: str) -> list[tuple[str, dict]]:
+    """Every episode group's raw arrays, in id order, each with where it came from (for errors)."""
     episodes = []
     try:
         with h5py.File(hdf5_path, "r") as file:
-            for episode_id, key in _contiguous_groups(file, context):
+            for _, key in _contiguous_groups(file, context):
                 where = f"{context}, {key}"
                 group = file[key]
                 missing = [k for k in EPISODE_KEYS if k not in group]
@@ -165,7 +154,62 @@ def read_minari(path: str | os.PathLike, name: str | None = None, env_id: str | 
         raise DatasetError(
             f"{context}: main_data.hdf5 cannot be read (truncated or corrupt file?): {error}"
         ) from error
+    return episodes
 
+
+def _episode_arrays(where: str, raw: dict) -> tuple[dict[str, np.ndarray], bool]:
+    """One episode in the trajectory layout, and whether its end had no flag (it is then a timeout)."""
+    steps = np.asarray(raw["actions"]).shape[0]
+    _check_observation_array(np.asarray(raw["observations"]), where)
+    observations = as_float32(raw["observations"], where, "observations")
+    if observations.ndim == 1:
+        observations = observations[:, None]
+    if observations.shape[0] != steps + 1:
+        raise DatasetError(
+            f"{where}: 'observations' must have one row more than 'actions' (the final observation); "
+            f"got {observations.shape[0]} observations for {steps} actions"
+        )
+    lengths = {k: np.asarray(raw[k]).shape[0] for k in ("actions", "rewards", "terminations", "truncations")}
+    if len(set(lengths.values())) != 1:
+        raise DatasetError(f"{where}: mismatched lengths {lengths}")
+    if steps == 0:
+        raise DatasetError(f"{where}: episode has 0 steps")
+    actions = as_float32(raw["actions"], where, "actions")
+    if actions.ndim == 1:
+        actions = actions[:, None]
+    terminals = as_flags(raw["terminations"], where, "terminations").copy()
+    timeouts = as_flags(raw["truncations"], where, "truncations").copy()
+    unflagged = not (terminals[-1] or timeouts[-1])
+    if unflagged:
+        timeouts[-1] = True
+    if (terminals[:-1] | timeouts[:-1]).any():
+        raise DatasetError(f"{where}: episode has a termination or truncation before its last step")
+    episode = {"observations": observations[:-1], "next_observations": observations[1:],
+               "actions": actions, "rewards": as_float32(raw["rewards"], where, "rewards"),
+               "terminals": terminals, "timeouts": timeouts}
+    check_arrays(episode, where)  # per episode, so an error names the episode
+    return episode, unflagged
+
+
+def read_minari(path: str | os.PathLike, name: str | None = None, env_id: str | None = None) -> TrajectoryDataset:
+    """Reads a local Minari dataset folder into a validated ``TrajectoryDataset``.
+
+    Episode boundaries are explicit in Minari, so every episode is complete. An episode whose last step
+    is neither terminated nor truncated is counted (``metadata.extra['unflagged_episode_ends']``),
+    reported with a warning, and marked as a timeout at its last step so the boundary survives.
+    ``env_id`` names the environment of a dataset whose metadata names none (or overrides it; the
+    recorded kwargs and time limit are kept only when it is the recorded id).
+    """
+    path = Path(path).expanduser()
+    data_dir = _data_dir(path)
+    context = f"Minari dataset {str(path)!r}"
+    metadata = _read_metadata(path, data_dir, context)
+    _check_spaces(metadata, context)
+    recorded_id, env_kwargs, max_episode_steps = _recorded_env(metadata, context)
+    if env_id is not None and env_id != recorded_id:
+        env_kwargs, max_episode_steps = {}, None  # the recorded settings belong to another environment
+    env_id = env_id or recorded_id
+    episodes = _read_episodes(data_dir / "main_data.hdf5", context)
     if env_id is None:
         raise DatasetError(f"{context}: the dataset names no environment (metadata.json has no env_spec); "
                            "name it with --env-id (e.g. --env-id Hopper-v5)")
@@ -175,49 +219,13 @@ def read_minari(path: str | os.PathLike, name: str | None = None, env_id: str | 
             f"{context}: metadata.json says total_episodes={expected} but main_data.hdf5 holds "
             f"{len(episodes)} episodes (truncated or partly written dataset?)"
         )
-
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in
-                                          ("observations", "next_observations", "actions", "rewards",
-                                           "terminals", "timeouts")}
-    unflagged = 0
-    for where, raw in episodes:
-        steps = np.asarray(raw["actions"]).shape[0]
-        _check_observation_array(np.asarray(raw["observations"]), where)
-        observations = as_float32(raw["observations"], where, "observations")
-        if observations.ndim == 1:
-            observations = observations[:, None]
-        if observations.shape[0] != steps + 1:
-            raise DatasetError(
-                f"{where}: 'observations' must have one row more than 'actions' (the final observation); "
-                f"got {observations.shape[0]} observations for {steps} actions"
-            )
-        lengths = {k: np.asarray(raw[k]).shape[0] for k in ("actions", "rewards", "terminations", "truncations")}
-        if len(set(lengths.values())) != 1:
-            raise DatasetError(f"{where}: mismatched lengths {lengths}")
-        if steps == 0:
-            raise DatasetError(f"{where}: episode has 0 steps")
-        actions = as_float32(raw["actions"], where, "actions")
-        if actions.ndim == 1:
-            actions = actions[:, None]
-        terminals = as_flags(raw["terminations"], where, "terminations").copy()
-        timeouts = as_flags(raw["truncations"], where, "truncations").copy()
-        if not (terminals[-1] or timeouts[-1]):
-            unflagged += 1
-            timeouts[-1] = True
-        if (terminals[:-1] | timeouts[:-1]).any():
-            raise DatasetError(f"{where}: episode has a termination or truncation before its last step")
-        episode = {"observations": observations[:-1], "next_observations": observations[1:],
-                   "actions": actions, "rewards": as_float32(raw["rewards"], where, "rewards"),
-                   "terminals": terminals, "timeouts": timeouts}
-        check_arrays(episode, where)  # per episode, so an error names the episode
-        for key, values in episode.items():
-            parts[key].append(values)
-
+    converted = [_episode_arrays(where, raw) for where, raw in episodes]
+    unflagged = sum(flag for _, flag in converted)
     default_min, default_max = reference_scores(env_id)
     ref_min = metadata.get("ref_min_score", default_min)
     ref_max = metadata.get("ref_max_score", default_max)
     dataset = TrajectoryDataset(
-        **{key: np.concatenate(values) for key, values in parts.items()},
+        **{key: np.concatenate([episode[key] for episode, _ in converted]) for key in converted[0][0]},
         metadata=DatasetMetadata(
             name=name or str(metadata.get("dataset_id", path.name)),
             env_id=env_id,
