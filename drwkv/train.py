@@ -113,8 +113,12 @@ def run(config: TrainConfig) -> dict:
                                      "target_returns": list(run_.target_returns), "env_id": dataset.metadata.env_id,
                                      "eval_mode": config.eval_mode, "dataset": dataset.summary()})
     train_log = CsvLog(out / "metrics.csv", ["step", "loss", "lr", "elapsed_s"], resume_step)
-    eval_log = CsvLog(out / "eval.csv", ["step", "target_return", "return_mean", "return_std", "normalized_score",
-                                         "normalized_std", "success_rate", "episodes"], resume_step)
+    eval_fields = ["step", "target_return", "return_mean", "return_std", "normalized_score", "normalized_std",
+                   "success_rate", "episodes"]
+    eval_log = CsvLog(out / "eval.csv", eval_fields, resume_step)
+    other_modes = [m for m in config.other_eval_modes if m != resolve_eval_mode(config.kind, config.eval_mode)]
+    other_log = CsvLog(out / "eval_other_modes.csv", ["eval_mode", *eval_fields], resume_step) if other_modes else None
+    per_mode: dict[str, list[dict]] = {}
     writer = None
     if config.tensorboard:
         from torch.utils.tensorboard import SummaryWriter
@@ -129,13 +133,21 @@ def run(config: TrainConfig) -> dict:
 
     policy_time = [0.0, 0]  # seconds in the policy and batched steps, over this session's evaluations
 
+    def evaluate_in(mode: str | None, target: float) -> EvalResult:
+        return evaluate_model(trainer.model, dataset.metadata.env_id, run_.normalizer, config.reward_scale,
+                              target, config.eval_episodes, config.eval_seed,
+                              eval_env_kwargs(dataset.metadata.env_id, config.dclaw_eval_noise,
+                                              dataset.metadata.env_make_kwargs()), mode)
+
     def evaluate_all(step: int) -> list[dict]:
+        for mode in other_modes:
+            per_mode[mode] = [{"eval_mode": mode, **_eval_row(step, evaluate_in(mode, target), dataset)}
+                              for target in run_.target_returns]
+            for row in per_mode[mode]:
+                other_log.append(row)
         rows = []
         for target in run_.target_returns:
-            result = evaluate_model(trainer.model, dataset.metadata.env_id, run_.normalizer, config.reward_scale,
-                                    target, config.eval_episodes, config.eval_seed,
-                                    eval_env_kwargs(dataset.metadata.env_id, config.dclaw_eval_noise,
-                                                    dataset.metadata.env_make_kwargs()), config.eval_mode)
+            result = evaluate_in(config.eval_mode, target)
             row = _eval_row(step, result, dataset)
             policy_time[0] += result.policy_seconds
             policy_time[1] += result.policy_calls
@@ -184,6 +196,7 @@ def run(config: TrainConfig) -> dict:
         # per batched evaluation step (every running episode acts once), this session's evaluations
         "policy_ms_per_step": round(1000 * policy_time[0] / max(policy_time[1], 1), 4),
         "per_target": final,
+        "per_mode": per_mode,  # other_eval_modes: the same evaluation in each further mode
         "train_time_s": round(trainer.state.elapsed_s, 2),
         "wall_time_s": round(earlier_wall_s + time.perf_counter() - start, 2),  # all sessions of the run
         "run_dir": str(out),

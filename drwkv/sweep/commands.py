@@ -48,9 +48,22 @@ def _train_finished(run_dir: Path) -> bool:
     return _read_json(run_dir / "summary.json") is not None
 
 
+# A train run's scores in its other evaluation modes and at its further targets (other_eval_modes, a second
+# target return), beside the headline (eval_mode, the first target).
+TRAIN_EXTRA = ("normalized_score_recurrent", "normalized_score_window", "normalized_score_target2")
+
+
 def _train_metrics(run_dir: Path) -> dict[str, Any]:
     summary = _read_json(run_dir / "summary.json") or {}
-    return {key: summary.get(key) for key in METRICS}
+    metrics = {key: summary.get(key) for key in METRICS}
+    headline_mode = summary.get("eval_mode")
+    for mode in ("recurrent", "window"):
+        rows = (summary.get("per_mode") or {}).get(mode) or []
+        metrics[f"normalized_score_{mode}"] = (summary.get("normalized_score") if mode == headline_mode
+                                              else rows[0].get("normalized_score") if rows else None)
+    targets = summary.get("per_target") or []
+    metrics["normalized_score_target2"] = targets[1].get("normalized_score") if len(targets) > 1 else None
+    return metrics
 
 
 # --- drwkv.lifelong ---------------------------------------------------------------------------------
@@ -106,7 +119,7 @@ def get_command(name: str) -> Command:
         from drwkv.training.config import PRESETS, TrainConfig
 
         return Command("train", TrainConfig, PRESETS, _run_train, _train_finished, _train_metrics,
-                       lambda config: [config.dataset])
+                       lambda config: [config.dataset], extra_metrics=TRAIN_EXTRA)
     if name == "lifelong":
         from drwkv.lifelong import PRESETS as LIFELONG_PRESETS
         from drwkv.lifelong import LifelongConfig

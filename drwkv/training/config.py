@@ -241,10 +241,13 @@ class TrainConfig(SharedConfig):
     dataset: str = "dclaw-T0-expert"  # a dataset name (built into the cache if missing) or a local file/folder
     env_id: str | None = None  # the environment of a dataset file/folder that names none (or another one)
     updates: int = 1000  # optimiser updates of the run (a larger value continues a finished run)
-    normalize_states: bool = True  # by the dataset's mean and std (+1e-6)
+    normalize_states: bool = True  # normalise the states by the dataset's mean and std (+1e-6)
     target_returns: tuple[float, ...] = ()  # returns to condition on at evaluation; empty: the dataset's best
     eval_every: int = 250  # updates between evaluations (0: only at the end)
     eval_at: tuple[int, ...] = ()  # further updates after which to evaluate
+    # Further evaluation modes ("window", "recurrent") run at every evaluation beside eval_mode, the headline;
+    # their rows go to eval_other_modes.csv and summary.json's per_mode.
+    other_eval_modes: tuple[str, ...] = ()
     checkpoint_every: int = 250  # updates between checkpoints (a signal also writes one)
     log_every: int = 25  # updates between rows of metrics.csv
     tensorboard: bool = True  # TensorBoard event files in <out>/tensorboard
@@ -255,6 +258,13 @@ class TrainConfig(SharedConfig):
             raise ValueError("dataset must name a dataset, a D4RL file or a Minari folder")
         check_at_least(self, 1, "updates", "checkpoint_every", "log_every")
         check_at_least(self, 0, "eval_every")
+        from drwkv.training.evaluation import EVAL_MODES
+
+        unknown = [m for m in self.other_eval_modes if m not in EVAL_MODES]
+        if unknown:
+            raise ValueError(f"other_eval_modes must be among {EVAL_MODES}, got {unknown}")
+        if self.kind == "dt" and "recurrent" in self.other_eval_modes:
+            raise ValueError("other_eval_modes: 'dt' has no recurrent mode (it re-runs its K-step window)")
         late = [s for s in self.eval_at if not 1 <= s <= self.updates]
         if late:
             raise ValueError(f"eval_at steps must be in [1, updates={self.updates}], got {late}")
