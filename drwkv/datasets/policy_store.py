@@ -78,7 +78,7 @@ def _decode(data, index: dict) -> dict[str, dict[str, np.ndarray]]:
 
 
 @functools.lru_cache(maxsize=8)
-def _read_pack(path: str, mtime_ns: int, size: int) -> dict[str, dict[str, np.ndarray]]:
+def _read_pack(path: str, inode: int, mtime_ns: int, size: int) -> dict[str, dict[str, np.ndarray]]:
     with np.load(path, allow_pickle=False) as data:
         index = json.loads(str(data["index"]))
         return _decode(data, index)
@@ -90,7 +90,7 @@ def _pack(path: Path) -> dict[str, dict[str, np.ndarray]]:
         return {}
     stat = path.stat()
     try:
-        return _read_pack(str(path), stat.st_mtime_ns, stat.st_size)
+        return _read_pack(str(path), stat.st_ino, stat.st_mtime_ns, stat.st_size)
     except (OSError, ValueError, KeyError, zipfile.BadZipFile) as error:
         raise ValueError(f"policy pack {str(path)!r} is unreadable ({error})") from None
 
@@ -201,6 +201,7 @@ def save_actors(actors: dict[str, SquashedGaussianActor], policy_dir: Path | Non
             _write_pack(path, contents)
         elif path.is_file():
             path.unlink()
+    _read_pack.cache_clear()  # a rewrite within one clock tick can keep a pack's size and mtime
     for name in (*actors, *remove):
         loose_path(name, policy_dir).unlink(missing_ok=True)
 
