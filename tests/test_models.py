@@ -158,7 +158,9 @@ def test_backbone_outputs_at_chosen_positions_equal_the_full_forward_there(kind)
             torch.testing.assert_close(a, b)
 
 
-@pytest.mark.parametrize("kind", KINDS)
+# drwkv7 starts every block as the identity (x070's zero output maps): tests/test_wkv7_model.py checks
+# that its gradients reach every parameter after a few optimiser steps.
+@pytest.mark.parametrize("kind", [k for k in KINDS if k != "drwkv7"])
 def test_gradients_reach_every_parameter(kind):
     # float32 through the C++ backward kernels, dropout on (train mode). v6's LoRA first factors start
     # at exactly zero (as in RWKV-LM), which blocks the gradient of what lies behind them (the second
@@ -229,7 +231,8 @@ def test_load_rejects_other_files(tmp_path):
         load_model(tmp_path / "other.pt")
 
 
-@pytest.mark.parametrize("kind", RWKV_KINDS)
+# drwkv7's x070 initialisation: tests/test_wkv7_model.py::test_x070_initialisation_values.
+@pytest.mark.parametrize("kind", [k for k in RWKV_KINDS if k != "drwkv7"])
 def test_rwkv_initialisation_depends_on_the_layer_index(kind):
     model = make_model(kind, STATE_DIM, ACT_DIM, n_layers=3)
     decays = [block.att.time_decay.detach().flatten() for block in model.backbone.blocks]

@@ -1,4 +1,4 @@
-"""Decision models: Decision Transformer (``dt``) and Decision-RWKV (``drwkv4``, ``drwkv5``, ``drwkv6``).
+"""Decision models: Decision Transformer (``dt``) and Decision-RWKV (``drwkv4``, ``drwkv5``, ``drwkv6``, ``drwkv7``).
 
     model = make_model("drwkv6", state_dim=17, act_dim=6, embed_dim=128, n_layers=3)
     actions = model(states, actions, returns_to_go, timesteps, padding_mask)   # (B, K, act_dim)
@@ -23,8 +23,9 @@ def make_model(kind: str, state_dim: int, act_dim: int, **config) -> DecisionMod
     return DecisionModel(ModelConfig(kind=kind, state_dim=state_dim, act_dim=act_dim, **config))
 
 
-def load_model(path, map_location="cpu") -> DecisionModel:
-    """Rebuilds a model saved with ``model.save(path)``: same config, same weights, same dtype."""
+def load_model(path, map_location="cpu", kind: str | None = None) -> DecisionModel:
+    """Rebuilds a model saved with ``model.save(path)``: same config, same weights, same dtype. ``kind``:
+    the kind the caller expects; a checkpoint of another kind is refused, naming the kind it holds."""
     try:
         checkpoint = torch.load(path, map_location=map_location, weights_only=True)
     except FileNotFoundError:
@@ -33,6 +34,9 @@ def load_model(path, map_location="cpu") -> DecisionModel:
         raise ValueError(f"{path} is not a readable drwkv.models checkpoint ({type(error).__name__}: {error})") from error
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a drwkv.models checkpoint (expected format {CHECKPOINT_FORMAT!r})")
+    held = checkpoint.get("config", {}).get("kind") if isinstance(checkpoint.get("config"), dict) else None
+    if kind is not None and held != kind:
+        raise ValueError(f"{path} holds a {held!r} model, not {kind!r}")
     try:
         model = DecisionModel(ModelConfig.from_dict(checkpoint["config"]))
         state_dict = checkpoint["state_dict"]

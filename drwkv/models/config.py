@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields
 
-KINDS = ("dt", "drwkv4", "drwkv5", "drwkv6")
+KINDS = ("dt", "drwkv4", "drwkv5", "drwkv6", "drwkv7")
 WKV_IMPLS = ("ops", "reference")
 # How the RWKV blocks' weights start: "rwkv-lm" (RWKV-LM's layer-dependent ratios, drwkv.models.rwkv) or
 # "published" (the published Decision-RWKV code's: see docs/training.md's fidelity table).
@@ -20,7 +20,7 @@ class ArchitectureConfig:
     (``n_heads`` is DT's, ``head_size`` RWKV's). Defaults follow CORL's Decision Transformer.
     """
 
-    kind: str = "drwkv6"  # the model: dt (Decision Transformer), drwkv4, drwkv5 or drwkv6 (Decision-RWKV)
+    kind: str = "drwkv6"  # the model: dt (Decision Transformer), drwkv4, drwkv5, drwkv6 or drwkv7 (Decision-RWKV)
     embed_dim: int = 128  # C: the width of every token and block
     n_layers: int = 3  # blocks (attention or RWKV layers)
     n_heads: int = 1  # DT attention heads
@@ -75,7 +75,7 @@ class ModelConfig(ArchitectureConfig):
             raise ValueError(f"wkv_impl must be one of {WKV_IMPLS}, got {self.wkv_impl!r}")
         if self.kind == "dt" and self.embed_dim % self.n_heads:
             raise ValueError(f"embed_dim ({self.embed_dim}) must be divisible by n_heads ({self.n_heads})")
-        if self.kind in ("drwkv5", "drwkv6") and self.embed_dim % self.head_size:
+        if self.kind in ("drwkv5", "drwkv6", "drwkv7") and self.embed_dim % self.head_size:
             raise ValueError(
                 f"embed_dim ({self.embed_dim}) must be divisible by head_size ({self.head_size}) for {self.kind}"
             )
@@ -95,7 +95,7 @@ class ModelConfig(ArchitectureConfig):
             return self.ffn_dim
         if self.ffn_ratio is not None:
             return max(1, int(self.embed_dim * self.ffn_ratio))
-        if self.kind == "drwkv4":
+        if self.kind in ("drwkv4", "drwkv7"):  # RWKV-LM v4 and x070: 4C
             return 4 * self.embed_dim
         return max(32, int(self.embed_dim * 3.5) // 32 * 32)  # RWKV-LM v5/v6: 3.5C rounded down to 32
 

@@ -35,6 +35,7 @@ from drwkv.models.config import ModelConfig
 from drwkv.models.embedding import ActionHead, TrajectoryEmbedding
 from drwkv.ops.rwkv_step import FusedStep, fused_step_unavailable
 from drwkv.models.rwkv import RWKVBackbone
+from drwkv.models.rwkv7 import RWKV7Backbone
 from drwkv.models.transformer import CausalSelfAttention, TransformerBackbone
 
 CHECKPOINT_FORMAT = "drwkv.models/1"
@@ -78,7 +79,8 @@ class DecisionModel(nn.Module):
         self.config = config
         c = config
         self.embedding = TrajectoryEmbedding(c.state_dim, c.act_dim, c.embed_dim, c.max_ep_len, c.dropout)
-        self.backbone = TransformerBackbone(c) if c.kind == "dt" else RWKVBackbone(c)
+        backbones = {"dt": TransformerBackbone, "drwkv7": RWKV7Backbone}
+        self.backbone = backbones.get(c.kind, RWKVBackbone)(c)
         self.head = ActionHead(c.embed_dim, c.act_dim, c.max_action)
         self.apply(_init_weights)
         self._fused: FusedStep | None = None  # packed on the first fused step
@@ -255,8 +257,10 @@ class DecisionModel(nn.Module):
 
 
 # RWKV parameters that RWKV-LM trains without weight decay whatever their shape: the decays, the bonus,
-# the token-shift mixes and the low-rank factors of v6's data-dependent mixes and decay.
-RWKV_NO_DECAY = frozenset({"time_decay", "time_first", "mix", "mix_x", "mix_w1", "mix_w2", "decay_w1", "decay_w2"})
+# the token-shift mixes and the low-rank factors of v6's data-dependent mixes and decay, and of v7's
+# decay, in-context learning rate, value residual and gate (w1 ... g2).
+RWKV_NO_DECAY = frozenset({"time_decay", "time_first", "mix", "mix_x", "mix_w1", "mix_w2", "decay_w1", "decay_w2",
+                           "w1", "w2", "a1", "a2", "v1", "v2", "g1", "g2"})
 WEIGHT_DECAY_SCOPES = ("matrices", "all")
 
 
