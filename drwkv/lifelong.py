@@ -39,6 +39,7 @@ from drwkv.training.resume import check_resumable, config_defaults
 from drwkv.training.run_files import write_json
 from drwkv.training.segments import Batch
 from drwkv.policy import MODEL_FILE, POLICY_FILE
+from drwkv.run_lock import run_lock
 from drwkv.training.trainer import CHECKPOINT_NAME
 
 STRATEGIES = ("replay", "finetune", "multitask", "ewc")
@@ -350,12 +351,16 @@ def finished_results(config: LifelongConfig) -> dict | None:
 def main(argv: list[str] | None = None) -> int:
     try:
         config = parse_config(LifelongConfig, PRESETS, argv, __doc__.split("\n\n")[0], "python -m drwkv.lifelong")
-        results = finished_results(config)
-        if results is not None:
-            print(f"{config.output_dir()} is a finished run of {len(config.tasks)} tasks; nothing to do",
-                  file=sys.stderr)
-        else:
-            results = LifelongRun(config).run()
+        out = config.output_dir()
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {out} is an existing file, not a run directory; choose another --out")
+        with run_lock(out, f"run directory {out}", "wait for it, stop it (SIGTERM checkpoints and exits) or "
+                      "choose another --out"):
+            results = finished_results(config)
+            if results is not None:
+                print(f"{out} is a finished run of {len(config.tasks)} tasks; nothing to do", file=sys.stderr)
+            else:
+                results = LifelongRun(config).run()
     except Interrupted as stop:
         print(stop.report("drwkv.lifelong", argv), file=sys.stderr)
         return stop.exit_code

@@ -20,6 +20,7 @@ import numpy as np
 
 from drwkv.datasets import TrajectoryDataset
 from drwkv.flags import parse_config
+from drwkv.run_lock import run_lock
 from drwkv.training.assembly import assemble_run
 from drwkv.training.config import CORL_TARGET_RETURNS, PRESETS, TrainConfig
 from drwkv.training.evaluation import EvalResult, eval_env_kwargs, evaluate_model, resolve_eval_mode
@@ -93,10 +94,17 @@ def run(config: TrainConfig) -> dict:
     out = config.output_dir()
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is an existing file, not a run directory; choose another --out")
-    if (summary := finished_summary(out, config)) is not None:
-        print(f"{out} is a finished run of {summary['updates']} updates; nothing to do (pass a larger --updates "
-              "to continue it)", file=sys.stderr)
-        return summary
+    with run_lock(out, f"run directory {out}", "wait for it, stop it (SIGTERM checkpoints and exits) or "
+                  "choose another --out"):
+        if (summary := finished_summary(out, config)) is not None:
+            print(f"{out} is a finished run of {summary['updates']} updates; nothing to do (pass a larger "
+                  "--updates to continue it)", file=sys.stderr)
+            return summary
+        return train_in(out, config)
+
+
+def train_in(out: Path, config: TrainConfig) -> dict:
+    """Trains (or resumes) the run in ``out``, whose lock the caller holds."""
     run_ = prepare(config)
     trainer, dataset = run_.trainer, run_.dataset
     print(f"{dataset.metadata.name}: {dataset.num_episodes} episodes; evaluated in "

@@ -6,15 +6,14 @@ A run folder holds ``model.zip`` (SB3: networks + optimisers), ``replay_buffer.p
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
 import shutil
-import time
 from pathlib import Path
 
 from drwkv.datasets.reference_scores import reference_scores
 from drwkv.experts.evaluation import quick_return
+from drwkv.run_lock import RunFolderInUse, run_folder_locked, run_lock as shared_run_lock
 
 # Weights-only checkpoints of unfinished runs, committed so that another machine can resume them: beside the
 # package (in a checkout, the repository's expert_runs/), never inside it, so no wheel carries one.
@@ -70,35 +69,15 @@ def export_weights_only(workdir: Path, target: Path, progress: dict, env: str | 
 
 @contextlib.contextmanager
 def run_lock(workdir: Path, name: str):
-    """Hold the run's lock while training it: two processes appending to one run would each overwrite the
-    other's checkpoints. The OS drops the lock when its process dies, so a killed run leaves no stale lock."""
-    with open(workdir / LOCK_FILE, "a+") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.seek(0)
-            holder = handle.read().strip() or "another process"
-            raise SystemExit(f"experts: run {name} in {workdir} is already being trained ({holder}); "
-                             "wait for it, or stop it (SIGTERM checkpoints and exits)") from None
-        handle.truncate(0)
-        handle.write(f"pid {os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
-        handle.flush()
-        try:
+    """Hold the run's lock while training it (drwkv.run_lock, shared with drwkv.train and drwkv.lifelong)."""
+    try:
+        with shared_run_lock(workdir, f"run {name} in {workdir}",
+                             "wait for it, or stop it (SIGTERM checkpoints and exits)", LOCK_FILE):
             yield
-        finally:
-            handle.truncate(0)
-            fcntl.flock(handle, fcntl.LOCK_UN)
+    except RunFolderInUse as error:
+        raise SystemExit(f"experts: {error}") from None
 
 
 def run_is_training(workdir: Path) -> bool:
     """Whether a process holds the run's lock now (see `run_lock`)."""
-    path = workdir / LOCK_FILE
-    if not path.is_file():
-        return False
-    with open(path) as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return True
-        fcntl.flock(handle, fcntl.LOCK_UN)
-    return False
+    return run_folder_locked(workdir, LOCK_FILE)
