@@ -42,7 +42,7 @@ def test_tiny_training_run_exports_evaluates_and_resumes(tmp_path):
     # Called from Python, the run records the command line that reproduces it.
     assert report["command"] == (f"python -m drwkv.experts train Pendulum-v1 --steps 200 --workdir {work} "
                                  f"--out-dir {out} --checkpoint-every 100 --eval-episodes 2 --learning-starts 100 "
-                                 "--batch-size 32 --net 16 16")
+                                 "--batch-size 32 --net 16,16")
     evaluation = report["evaluation"]
     assert evaluation["episodes"] == 2 and evaluation["deterministic"]["length_mean"] == 200
     assert {"deterministic", "sampled", "random"} <= evaluation.keys()
@@ -95,7 +95,7 @@ def test_warm_start_from_another_run(tmp_path, monkeypatch):
 
 def _pendulum_run(out, work, *extra):
     main(["train", "Pendulum-v1", "--name", "run", "--steps", "500", "--out-dir", str(out), "--workdir",
-                  str(work), "--learning-starts", "100", "--batch-size", "32", "--net", "16", "16",
+                  str(work), "--learning-starts", "100", "--batch-size", "32", "--net", "16,16",
                   "--checkpoint-every", "100", "--snapshot-every", "100", "--quick-eval-episodes", "1",
                   "--eval-episodes", "1", *extra])
 
@@ -208,7 +208,7 @@ def test_tqc_run_resumes_from_a_weights_only_checkpoint_and_shows_in_status(tmp_
     monkeypatch.setenv("DRWKV_CACHE", str(tmp_path / "cache"))
     out, runs = tmp_path / "policies", tmp_path / "expert_runs"
     common = ["--algo", "tqc", "--name", "loco", "--out-dir", str(out), "--learning-starts", "50",
-              "--batch-size", "16", "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "1",
+              "--batch-size", "16", "--net", "16,16", "--checkpoint-every", "100", "--eval-episodes", "1",
               "--snapshot-every", "100", "--quick-eval-episodes", "1", "--commit-checkpoints", "--runs-dir", str(runs)]
     calls = iter(range(1, 10_000))  # a SIGINT at step 200: the run is unfinished, its committed copy stays
     monkeypatch.setattr(callbacks, "pending", lambda: signal.SIGINT if next(calls) == 200 else None)
@@ -241,7 +241,7 @@ def test_a_run_being_trained_is_locked_against_a_second_process_and_shows_as_run
     monkeypatch.setenv("DRWKV_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "policies"
     common = ["--name", "busy", "--out-dir", str(out), "--learning-starts", "50", "--batch-size", "16",
-              "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "1"]
+              "--net", "16,16", "--checkpoint-every", "100", "--eval-episodes", "1"]
     main(["train", "Pendulum-v1", "--steps", "100", *common])
     work = tmp_path / "cache" / "experts" / "busy-seed0"
 
@@ -269,7 +269,7 @@ def test_a_run_being_trained_is_locked_against_a_second_process_and_shows_as_run
 def test_corrupt_or_other_algorithm_checkpoints_are_refused_and_left_alone(tmp_path):
     out, work = tmp_path / "policies", tmp_path / "work"
     common = ["--out-dir", str(out), "--workdir", str(work), "--learning-starts", "50", "--batch-size", "16",
-              "--net", "16", "16", "--checkpoint-every", "100", "--eval-episodes", "1"]
+              "--net", "16,16", "--checkpoint-every", "100", "--eval-episodes", "1"]
     main(["train", "Pendulum-v1", "--steps", "100", *common])
     with pytest.raises(SystemExit, match=r"run Pendulum-v1 .* is SAC, not TQC \(pass --algo sac"):
         main(["train", "Pendulum-v1", "--steps", "200", "--algo", "tqc", *common])

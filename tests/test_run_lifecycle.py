@@ -97,7 +97,7 @@ def test_experts_train_signal_checkpoints_and_resumes(tmp_path, monkeypatch, cap
     monkeypatch.setattr(experts.run, "make_env", lambda key: SignalAtStep(make_env(key)))
     work = tmp_path / "work"
     argv = ["train", "Pendulum-v1", "--steps", "200", "--out-dir", str(tmp_path / "out"), "--workdir", str(work),
-            "--learning-starts", "100", "--batch-size", "32", "--net", "16", "16", "--checkpoint-every", "100",
+            "--learning-starts", "100", "--batch-size", "32", "--net", "16,16", "--checkpoint-every", "100",
             "--eval-episodes", "1"]
     assert experts.main(argv) == 130
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("drwkv.experts")]

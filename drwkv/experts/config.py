@@ -11,6 +11,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from drwkv.datasets.reference_scores import reference_scores
+from drwkv.flags import flag as _flag
+from drwkv.flags import format_value
 from drwkv.datasets.registry import POLICY_DIR, gym_id
 from drwkv.experts.checkpoints import COMMITTED_RUNS_DIR
 from drwkv.experts.sb3 import ALGORITHMS
@@ -23,10 +25,6 @@ DEFAULT_TARGET_SUCCESS = 0.9  # with --stop-success: what the final evaluation m
 LEVEL_CANDIDATES = 3  # snapshots evaluated in full per level, chosen by their quick returns
 
 
-def _flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
-
-
 def _command_line(config, command: str, positional: str) -> str:
     """The command that reproduces ``config``: its positional argument and every setting off its default."""
     words = [command, getattr(config, positional)]
@@ -35,11 +33,9 @@ def _command_line(config, command: str, positional: str) -> str:
         if spec.name in (positional, "command") or value == spec.default:
             continue
         if isinstance(value, bool):
-            words += [_flag(spec.name)] if value else []
-        elif isinstance(value, (tuple, list)):
-            words += [_flag(spec.name), *map(str, value)]
+            words += [_flag(spec.name) if value else "--no-" + _flag(spec.name)[2:]]
         else:
-            words += [_flag(spec.name), str(value)]
+            words += [_flag(spec.name), format_value(value)]
     return "python -m drwkv.experts " + shlex.join(words)
 
 
@@ -53,37 +49,49 @@ def _at_least(config, minimum: int, *names: str) -> None:
 class ExpertTrainConfig:
     """One SAC or TQC run (``experts train``); a rerun with the same name and seed resumes it."""
 
-    env: str  # an env key (dclaw-T0, hopper, ...) or a gymnasium id
-    name: str | None = None  # policy name, default the env key
+    env: str  # an env key (dclaw-T0 ... dclaw-T9, hopper, halfcheetah, walker2d) or a gymnasium id
+    name: str | None = None  # policy name; default: the env key, e.g. dclaw-T0
     steps: int = 100_000  # total environment steps (the resume target)
-    seed: int = 0
-    workdir: str | None = None  # default $DRWKV_CACHE/experts/<name>-seed<seed>
-    cache_dir: str | None = None
-    out_dir: str = str(POLICY_DIR)  # where the actor and its JSON go
-    checkpoint_every: int = 10_000
-    eval_episodes: int = 50  # the final seeded evaluation
-    eval_every: int = 10_000  # quick evaluations for early stopping (only with a stop criterion)
-    quick_eval_episodes: int = 10
+    seed: int = 0  # SB3's seed; part of the run folder's name
+    workdir: str | None = None  # checkpoint folder; default: $DRWKV_CACHE/experts/<name>-seed<seed>
+    cache_dir: str | None = None  # cache root; default: $DRWKV_CACHE or ~/.cache/drwkv
+    # Policy folder: the actor goes into its actors/<family>.npz, the report into <name>.json.
+    out_dir: str = str(POLICY_DIR)
+    checkpoint_every: int = 10_000  # steps between checkpoints
+    eval_episodes: int = 50  # episodes of the final seeded evaluation
+    # Steps between quick evaluations for early stopping (0: off; only with --stop-success / --stop-return).
+    eval_every: int = 10_000
+    quick_eval_episodes: int = 10  # episodes of each quick evaluation
     min_steps: int = 0  # no early stop before this many steps
-    stop_success: float | None = None
-    stop_return: float | None = None  # on the quick evaluation's mean return with sampled actions
-    target_success: float | None = None  # with stop_success, default DEFAULT_TARGET_SUCCESS
-    snapshot_every: int = 0
+    stop_success: float | None = None  # stop when the quick evaluation's success reaches this
+    stop_return: float | None = None  # stop when the quick evaluation's mean return with sampled actions reaches this
+    # With --stop-success: the final evaluation must reach this, else training goes on (None: 0.9).
+    target_success: float | None = None
+    snapshot_every: int = 0  # steps between actors saved along the run (medium-replay)
+    # Also snapshot this often while the latest snapshot's sampled return is 0.15-0.5 of the env's D4RL
+    # expert return (DENSE_SNAPSHOT_WINDOW), around where `levels` picks medium (D4RL envs only).
     dense_snapshot_every: int = 0
-    export_snapshots: bool = False
+    export_snapshots: bool = False  # commit-ready copies of the snapshots
+    # At every checkpoint, also write a weights-only copy (no replay buffer) to <runs-dir>/<name>-seed<seed>,
+    # to commit while the run is unfinished: a fresh machine resumes from it; the run deletes it when it ends.
     commit_checkpoints: bool = False
-    runs_dir: str = str(COMMITTED_RUNS_DIR)  # where commit_checkpoints writes, and a fresh machine resumes from
+    # Committed weights-only checkpoints of unfinished runs (default: the checkout's expert_runs/).
+    runs_dir: str = str(COMMITTED_RUNS_DIR)
+    # Start from another run's networks (e.g. dclaw-T0: the valves differ only in shape); fresh replay
+    # buffer and step count.
     init_from: str | None = None
-    algo: str = "sac"
-    learning_rate: float = 3e-4
-    buffer_size: int | None = None  # default: steps (keep everything)
-    learning_starts: int = 1_000
-    batch_size: int = 256
-    gamma: float = 0.99
-    train_freq: int = 1
-    gradient_steps: int = 1
-    net: tuple[int, ...] = (256, 256)
-    threads: int = 1
+    algo: str = "sac"  # sac (stable-baselines3) or tqc (sb3-contrib); a resumed run keeps its own
+    learning_rate: float = 3e-4  # Adam's learning rate
+    # Replay capacity (None: --steps, i.e. keep everything; SB3 preallocates it and the checkpoint pickles
+    # all of it).
+    buffer_size: int | None = None
+    learning_starts: int = 1_000  # random-action steps before updates
+    batch_size: int = 256  # transitions per update
+    gamma: float = 0.99  # discount
+    train_freq: int = 1  # environment steps between updates
+    gradient_steps: int = 1  # updates each time
+    net: tuple[int, ...] = (256, 256)  # hidden layer sizes
+    threads: int = 1  # torch threads (the machine is shared)
     command: str | None = None  # the command line recorded with the run; default: one built from the settings
 
     def __post_init__(self) -> None:
@@ -127,19 +135,22 @@ class ExpertTrainConfig:
 class LevelsConfig:
     """Expert, medium and medium-replay policies out of one run's snapshots (``experts levels``)."""
 
-    env: str
-    run: str  # the run's --name
-    seed: int = 0
-    workdir: str | None = None  # the run's folder, default from the cache or the committed copy
-    cache_dir: str | None = None
+    env: str  # hopper, halfcheetah or walker2d (or any env key)
+    run: str  # the run's --name (its snapshots are in its work folder)
+    seed: int = 0  # the run's --seed
+    workdir: str | None = None  # the run's folder; default: $DRWKV_CACHE/experts/<run>-seed<seed> or the committed copy
+    cache_dir: str | None = None  # cache root; default: $DRWKV_CACHE or ~/.cache/drwkv
+    # Committed weights-only checkpoints of unfinished runs (default: the checkout's expert_runs/).
     runs_dir: str = str(COMMITTED_RUNS_DIR)
-    out_dir: str = str(POLICY_DIR)
-    eval_episodes: int = 50
-    medium_run: str | None = None  # a second run of the env to take the medium (and medium-replay) from
-    medium_seed: int | None = None  # default: seed
-    medium_workdir: str | None = None
-    candidates: int = LEVEL_CANDIDATES
-    command: str | None = None
+    out_dir: str = str(POLICY_DIR)  # policy folder: actors/<env>.npz and the JSON reports
+    eval_episodes: int = 50  # seeded episodes per full evaluation
+    # Take the medium (and medium-replay) from this second run of the env, as D4RL did, e.g. when --run's
+    # return jumps past the medium band between snapshots.
+    medium_run: str | None = None
+    medium_seed: int | None = None  # the medium run's --seed (None: --seed)
+    medium_workdir: str | None = None  # the medium run's folder; default from --medium-run and --medium-seed
+    candidates: int = LEVEL_CANDIDATES  # snapshots evaluated in full per level (picked by their quick returns)
+    command: str | None = None  # the command line recorded with the levels; default: one built from the settings
 
     def __post_init__(self) -> None:
         gym_id(self.env)
