@@ -169,8 +169,9 @@ def _add_flag(group, field: dataclasses.Field, hint: Any, comment: str, several:
                            help=help_text)
     elif hint is bool:
         if several:
+            both = f"; {flag(name)}, --no-{flag(name)[2:]} or both"
             group.add_argument(flag(name), dest=dest, action=_AppendOnce, const=True, default=argparse.SUPPRESS,
-                               help=_help(comment, default, False) + f"; {flag(name)}, --no-{flag(name)[2:]} or both")
+                               help=_help(comment, default, False) + both)
             group.add_argument("--no-" + flag(name)[2:], dest=dest, action=_AppendOnce, const=False,
                                default=argparse.SUPPRESS, help=argparse.SUPPRESS)
         else:

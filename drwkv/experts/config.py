@@ -64,7 +64,7 @@ class ExpertTrainConfig:
     quick_eval_episodes: int = 10  # episodes of each quick evaluation
     min_steps: int = 0  # no early stop before this many steps
     stop_success: float | None = None  # stop when the quick evaluation's success reaches this
-    stop_return: float | None = None  # stop when the quick evaluation's mean return with sampled actions reaches this
+    stop_return: float | None = None  # stop when the quick evaluation's mean sampled-action return reaches this
     # With --stop-success: the final evaluation must reach this, else training goes on (None: 0.9).
     target_success: float | None = None
     snapshot_every: int = 0  # steps between actors saved along the run (medium-replay)
@@ -138,7 +138,7 @@ class LevelsConfig:
     env: str  # hopper, halfcheetah or walker2d (or any env key)
     run: str  # the run's --name (its snapshots are in its work folder)
     seed: int = 0  # the run's --seed
-    workdir: str | None = None  # the run's folder; default: $DRWKV_CACHE/experts/<run>-seed<seed> or the committed copy
+    workdir: str | None = None  # the run's folder; default: in the cache, else the committed copy
     cache_dir: str | None = None  # cache root; default: $DRWKV_CACHE or ~/.cache/drwkv
     # Committed weights-only checkpoints of unfinished runs (default: the checkout's expert_runs/).
     runs_dir: str = str(COMMITTED_RUNS_DIR)
