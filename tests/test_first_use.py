@@ -61,3 +61,42 @@ def test_a_second_run_in_a_locked_folder_is_refused_naming_the_first_pid(dataset
     assert not out.exists()  # a folder that only ever held the lock is removed with it
     assert train_main(tiny(dataset_file, out)) == 0  # the lock is gone with its holder
     assert (out / "summary.json").is_file() and not run_folder_locked(out)
+
+
+# --- every command's bad input: one line, no traceback -------------------------------------------------
+@pytest.fixture(scope="module")
+def bad_files(tmp_path_factory, dataset_file) -> Path:
+    import h5py
+    import numpy as np
+
+    folder = tmp_path_factory.mktemp("bad")
+    (folder / "not-hdf5.hdf5").write_text("not an HDF5 file\n")
+    with h5py.File(folder / "wrong-key.hdf5", "w") as f:
+        f["foo"] = np.zeros(3)
+    data = dataset_file.read_bytes()
+    (folder / "truncated.hdf5").write_bytes(data[: len(data) // 2])
+    (folder / "a-directory").mkdir()
+    return folder
+
+
+@pytest.mark.parametrize("args, says", [
+    (["drwkv.data", "info", "{bad}/missing.hdf5"], "no such file"),
+    (["drwkv.data", "info", "{bad}/not-hdf5.hdf5"], "cannot be read as HDF5"),
+    (["drwkv.data", "info", "{bad}/wrong-key.hdf5"], "missing key(s)"),
+    (["drwkv.data", "info", "{bad}/truncated.hdf5"], "truncated"),
+    (["drwkv.data", "info", "{bad}/a-directory"], "Minari"),
+    (["drwkv.train", "--dataset", "{bad}/truncated.hdf5"], "drwkv.train: error:"),
+    (["drwkv.train", "--config", "{bad}/a-directory"], "is a directory"),
+    (["drwkv.lifelong", "--config", "{bad}/a-directory"], "is a directory"),
+    (["drwkv.lifelong", "--tasks", "0", "--datasets", "{bad}/wrong-key.hdf5"], "missing key(s)"),
+    (["drwkv.sweep", "train", "--out", "{bad}/sweep", "--config", "{bad}/a-directory"], "is a directory"),
+    (["drwkv.sweep", "train", "--out", "{bad}/sweep", "--config", "{bad}/not-hdf5.hdf5"], "not valid JSON"),
+    (["drwkv.experts", "evaluate", "dclaw-T12"], "unknown environment 'dclaw-T12'"),
+    (["drwkv.experts", "evaluate", "dclaw-T0", "--episodes", "0"], ">= 1"),
+    (["drwkv.experts", "evaluate", "dclaw-T0", "--policy-dir", "{bad}/a-directory"], "no actor"),
+    (["drwkv.experts", "train", "ant"], "unknown environment 'ant'"),
+    (["drwkv.experts", "levels", "hopper", "--run", "nosuch", "--workdir", "{bad}/a-directory"], "nosuch"),
+])
+def test_bad_input_is_one_line_without_a_traceback(bad_files, tmp_path, args, says):
+    line = one_line_error([a.format(bad=bad_files) for a in args], env={"DRWKV_CACHE": str(tmp_path / "cache")})
+    assert says in line

@@ -119,8 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return _run(args)
-    except MissingPolicyError as error:
-        raise SystemExit(f"error: {error}") from None
+    except (MissingPolicyError, ValueError, OSError) as error:  # DatasetError is a ValueError
+        raise SystemExit(f"drwkv.data {args.command}: error: {error}") from None
 
 
 def _run(args) -> int:

@@ -110,6 +110,8 @@ def resolve_spec_path(text: str) -> Path:
         return path
     if (RECIPE_DIR / f"{text}.json").is_file():
         return RECIPE_DIR / f"{text}.json"
+    if path.is_dir():
+        raise ValueError(f"spec file {text} is a directory, not a JSON file")
     raise ValueError(f"spec file {text} does not exist and is not a recipe ({', '.join(recipe_names())})")
 
 
