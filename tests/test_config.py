@@ -180,3 +180,8 @@ def test_lifelong_normalisations_are_the_assemblys():
     assert LifelongConfig(normalization="none").normalization == "none"
     with pytest.raises(ValueError, match=r"normalization must be one of \('global', 'per-task', 'none'\)"):
         LifelongConfig(normalization="task")
+
+
+def test_a_config_file_that_is_a_directory_is_one_clear_error(tmp_path):
+    with pytest.raises(ValueError, match=f"config file {tmp_path} is a directory, not a JSON file"):
+        config_from_args(["--config", str(tmp_path)])

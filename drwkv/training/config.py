@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from drwkv.flags import load_config_file, parse_config  # noqa: F401  (load_config_file: for callers)
+from drwkv.flags import parse_config
 from drwkv.mixed_precision import check_precision
 from drwkv.models.config import KINDS, ArchitectureConfig, ModelConfig
 from drwkv.models.decision import WEIGHT_DECAY_SCOPES
