@@ -100,3 +100,22 @@ def bad_files(tmp_path_factory, dataset_file) -> Path:
 def test_bad_input_is_one_line_without_a_traceback(bad_files, tmp_path, args, says):
     line = one_line_error([a.format(bad=bad_files) for a in args], env={"DRWKV_CACHE": str(tmp_path / "cache")})
     assert says in line
+
+
+# --- a sweep's unreachable cluster -------------------------------------------------------------------
+def test_a_sweep_at_an_address_nobody_answers_ends_after_its_deadline_in_one_line(tmp_path):
+    line = one_line_error(["drwkv.sweep", "train", "--out", str(tmp_path / "sweep"), "--updates", "5",
+                           "--address", "127.0.0.1:1", "--connect-timeout", "1"])
+    assert line.startswith("drwkv.sweep: error: no Ray cluster answers at --address 127.0.0.1:1 within 1 s")
+    assert not (tmp_path / "sweep").exists()  # nothing written for a sweep that never started
+
+
+def test_cluster_endpoints():
+    from drwkv.sweep.cluster import cluster_endpoint
+
+    assert cluster_endpoint("127.0.0.1:1") == ("127.0.0.1", 1)
+    assert cluster_endpoint("ray://head") == ("head", 10001)
+    assert cluster_endpoint("head") == ("head", 6379)
+    assert cluster_endpoint("auto") is None
+    with pytest.raises(ValueError, match="port must be a number"):
+        cluster_endpoint("head:abc")

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from drwkv.flags import add_field_flags
 from drwkv.training.resume import config_defaults
+from drwkv.sweep.cluster import DEFAULT_CONNECT_TIMEOUT_S, wait_for_cluster
 from drwkv.sweep.commands import COMMAND_NAMES, Command, build_datasets, get_command
 from drwkv.sweep.spec import (SWEEP_OWNED, SweepSpec, check_same_sweep, expand, identity, load_spec, read_commit,
                               recipe_names, source_commit, write_identity)
@@ -32,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
         group.add_argument("--config", help="a spec file, or a recipe name: " + ", ".join(recipe_names()))
         group.add_argument("--preset", choices=sorted(command.presets), help=f"a drwkv.{name} preset")
         group.add_argument("--address", help="join the Ray cluster at this address (default: start Ray locally)")
+        group.add_argument("--connect-timeout", type=float, default=DEFAULT_CONNECT_TIMEOUT_S,
+                           help="seconds to wait for the cluster at --address to answer (default: %(default)s)")
         group.add_argument("--num-cpus", type=int, help="CPUs of the local Ray instance (default: all cores)")
         group.add_argument("--cpus-per-trial", type=int, default=DEFAULT_CPUS_PER_TRIAL,
                            help="CPUs (and torch threads) per trial (default: %(default)s)")
@@ -61,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--cpus-per-trial and --num-cpus must be >= 1 and --retries >= 0")
         if args.address and args.num_cpus is not None:
             raise ValueError("--num-cpus sizes a local Ray instance; a cluster at --address has its own")
+        if args.connect_timeout <= 0:
+            raise ValueError(f"--connect-timeout must be > 0 seconds, got {args.connect_timeout}")
         spec = spec_from_args(args, command)
         out = args.out.expanduser().resolve()
         if out.exists() and not out.is_dir():
@@ -68,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
         trials = expand(spec, command, out, args.cpus_per_trial)
         current = identity(command, trials)
         check_same_sweep(out, current, config_defaults(command.config_cls))
+        if args.address and not args.report_only:
+            wait_for_cluster(args.address, args.connect_timeout)
     except ValueError as error:
         print(f"drwkv.sweep: error: {error}", file=sys.stderr)
         return 2
