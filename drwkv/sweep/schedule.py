@@ -71,6 +71,44 @@ def _capacity(cpus_per_trial: float) -> int:
     return sum(int(c // cpus_per_trial) for c in node_cpus)
 
 
+def _record_end(ref, trial: Trial, outcome: Outcome, *, stopping: bool, retries: int, bar) -> bool:
+    """Records how a trial's task ended; True if it is to be retried."""
+    import ray
+
+    try:
+        ray.get(ref)
+    except Exception as error:  # the trial's own error (RayTaskError) or a lost worker
+        if stopping:
+            outcome.status = "interrupted"
+            return False
+        outcome.error = error_line(error)
+        if outcome.attempts <= retries:
+            outcome.status = "pending"
+            return True
+        outcome.status = "failed"
+        bar.write(f"trial {trial.name} failed after {outcome.attempts} attempts: {outcome.error}", file=sys.stderr)
+        return False
+    outcome.status, outcome.error = "done", ""
+    bar.update(1)
+    return False
+
+
+def _cancel(running: dict[Any, Trial], outcomes: dict[str, Outcome], bar) -> None:
+    """Stops the running trials: a cancel first (a run that checkpoints on KeyboardInterrupt does so), then,
+    after STOP_GRACE_S, the workers are killed; either way the trial resumes from its checkpoint."""
+    import ray
+
+    bar.write(f"stopping: cancelling {len(running)} running trial(s); they resume from their "
+              "checkpoints when the sweep is run again", file=sys.stderr)
+    for ref in running:
+        ray.cancel(ref)
+    _, left = ray.wait(list(running), num_returns=len(running), timeout=STOP_GRACE_S)
+    for ref in left:
+        ray.cancel(ref, force=True)
+    for trial in running.values():
+        outcomes[trial.name].status = "interrupted"
+
+
 def run_trials(command: Command, trials: list[Trial], *, address: str | None = None, num_cpus: int | None = None,
                cpus_per_trial: float = 1, retries: int = 1, progress: bool = True,
                on_change: Callable[[dict[str, Outcome], int], None] | None = None
@@ -121,35 +159,13 @@ def run_trials(command: Command, trials: list[Trial], *, address: str | None = N
                 finished, _ = ray.wait(list(running), num_returns=1, timeout=POLL_S)
                 for ref in finished:
                     trial = running.pop(ref)
-                    outcome = outcomes[trial.name]
-                    try:
-                        ray.get(ref)
-                    except Exception as error:  # the trial's own error (RayTaskError) or a lost worker
-                        if stop.signal is not None:
-                            outcome.status = "interrupted"
-                            continue
-                        outcome.error = error_line(error)
-                        if outcome.attempts <= retries:
-                            outcome.status = "pending"
-                            todo.append(trial)  # resumes from its checkpoint
-                            continue
-                        outcome.status = "failed"
-                        bar.write(f"trial {trial.name} failed after {outcome.attempts} attempts: {outcome.error}",
-                                  file=sys.stderr)
+                    if _record_end(ref, trial, outcomes[trial.name], stopping=stop.signal is not None,
+                                   retries=retries, bar=bar):
+                        todo.append(trial)  # resumes from its checkpoint
                     else:
-                        outcome.status, outcome.error = "done", ""
-                        bar.update(1)
-                    changed(capacity)
+                        changed(capacity)
             if stop.signal is not None and running:
-                bar.write(f"stopping: cancelling {len(running)} running trial(s); they resume from their "
-                          "checkpoints when the sweep is run again", file=sys.stderr)
-                for ref in running:
-                    ray.cancel(ref)  # KeyboardInterrupt in the trial: a run that checkpoints on it does so
-                _, left = ray.wait(list(running), num_returns=len(running), timeout=STOP_GRACE_S)
-                for ref in left:
-                    ray.cancel(ref, force=True)  # the worker is killed; its trial resumes from its checkpoint
-                for trial in running.values():
-                    outcomes[trial.name].status = "interrupted"
+                _cancel(running, outcomes, bar)
             for outcome in outcomes.values():  # a Ray error on the way out leaves none marked running
                 if outcome.status == "running":
                     outcome.status = "interrupted"
