@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import check_env
 import drwkv  # noqa: F401  (registers the ids)
 from drwkv.data import main as data_main
 from drwkv.datasets import read_d4rl
-from drwkv.datasets.tmaze import WRONG_TURN_SHARE, build_tmaze, parse_name, tmaze_dataset, tmaze_dataset_path
+from drwkv.datasets.tmaze import ACTION_NOISE, WRONG_TURN_SHARE, build_tmaze, parse_name, tmaze_dataset, tmaze_dataset_path
 from drwkv.training.assembly import check_env_matches
 from drwkv.training.datasets import is_dataset_name, open_dataset
 from drwkv_envs.tmaze import DEFAULT_LENGTH, TMazeEnv, time_limit
@@ -141,7 +141,7 @@ def test_only_the_cue_tells_the_turn():
     cues = data.observations[data.episode_starts, 0]
     junction = data.observations[:, 2] > 0.5
     corridor_turns = data.actions[~junction, 1]
-    assert abs(corridor_turns.mean()) < 0.02 and 0.15 < corridor_turns.std() < 0.25  # noise only
+    assert abs(corridor_turns.mean()) < 0.01 and 0.8 * ACTION_NOISE < corridor_turns.std() < 1.2 * ACTION_NOISE
     # before the junction the turn dimension is uncorrelated with the episode's cue
     per_step_cue = np.repeat(cues, data.episode_lengths)
     assert abs(np.corrcoef(per_step_cue[~junction], corridor_turns)[0, 1]) < 0.05

@@ -30,9 +30,12 @@ from drwkv.datasets.trajectories import DatasetMetadata, TrajectoryDataset
 TMAZE_ID = "drwkv/TMaze-v0"
 NAME = re.compile(r"^tmaze-L(\d+)$")
 DEFAULT_EPISODES = 1000
-ACTION_NOISE = 0.2  # std of the oracle's Gaussian action noise; a forward action then stalls ~3e-7 of steps
+# Std of the oracle's Gaussian action noise. Its variance is the loss's floor on every corridor step and
+# the gradient noise that drowns the one junction step per episode: at L = 40, DRWKV6 K=L learned the turn
+# by update 400 with 0.05 and not in 800 with 0.2. A forward action never stalls at 0.05 (a 20-sigma draw).
+ACTION_NOISE = 0.05
 WRONG_TURN_SHARE = 0.25
-BUILD_VERSION = 1  # bump when the builder's arrays or metadata change
+BUILD_VERSION = 2  # bump when the builder's arrays or metadata change (2: action noise 0.05)
 
 
 def dataset_name(length: int) -> str:
