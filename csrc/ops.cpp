@@ -10,6 +10,7 @@
 #include "wkv4/wkv4.h"
 #include "wkv5/wkv5.h"
 #include "wkv6/wkv6.h"
+#include "wkv7/wkv7.h"
 
 extern "C" {
 // `import drwkv._C` loads this shared library, which runs the TORCH_LIBRARY registrations below.
@@ -32,6 +33,11 @@ TORCH_LIBRARY(drwkv, m) {
   m.def(
       "wkv6_backward(Tensor r, Tensor k, Tensor v, Tensor w, Tensor u, Tensor state, Tensor grad_y,"
       " Tensor grad_state) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor)");
+  m.def(
+      "wkv7_forward(Tensor r, Tensor w, Tensor k, Tensor v, Tensor a, Tensor b, Tensor state) -> (Tensor, Tensor)");
+  m.def(
+      "wkv7_backward(Tensor r, Tensor w, Tensor k, Tensor v, Tensor a, Tensor b, Tensor state, Tensor grad_y,"
+      " Tensor grad_state) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor)");
   m.def("token_mix_forward(Tensor x, Tensor prev, Tensor mix, Tensor? lora) -> Tensor");
   m.def(
       "token_mix_backward(Tensor x, Tensor prev, Tensor mix, Tensor? lora, Tensor grad_out)"
@@ -53,6 +59,8 @@ TORCH_LIBRARY_IMPL(drwkv, CPU, m) {
   m.impl("wkv5_backward", &drwkv::wkv5_backward);
   m.impl("wkv6_forward", &drwkv::wkv6_forward);
   m.impl("wkv6_backward", &drwkv::wkv6_backward);
+  m.impl("wkv7_forward", &drwkv::wkv7_forward);
+  m.impl("wkv7_backward", &drwkv::wkv7_backward);
   m.impl("token_mix_forward", &drwkv::token_mix_forward);
   m.impl("token_mix_backward", &drwkv::token_mix_backward);
   m.impl("group_norm_gate_forward", &drwkv::group_norm_gate_forward);

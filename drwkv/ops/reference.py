@@ -5,5 +5,6 @@ op with its definition. Each reference is defined in its op's folder (``drwkv/op
 from drwkv.ops.wkv4.reference import WKV4_EMPTY_EXPONENT, wkv4, wkv4_initial_state
 from drwkv.ops.wkv5.reference import wkv5
 from drwkv.ops.wkv6.reference import wkv6
+from drwkv.ops.wkv7.reference import wkv7
 
-__all__ = ["WKV4_EMPTY_EXPONENT", "wkv4", "wkv4_initial_state", "wkv5", "wkv6"]
+__all__ = ["WKV4_EMPTY_EXPONENT", "wkv4", "wkv4_initial_state", "wkv5", "wkv6", "wkv7"]
