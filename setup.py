@@ -32,6 +32,12 @@ def eigen_include_dir() -> str:
     )
 
 
+def kernel_sources() -> list[str]:
+    """Every op's C++ files (csrc/<op>/*.cpp) and the registration (csrc/ops.cpp); csrc/tests/ is ctest's."""
+    sources = glob.glob("csrc/*.cpp") + glob.glob("csrc/*/*.cpp")
+    return sorted(p for p in sources if not p.startswith(os.path.join("csrc", "tests", "")))
+
+
 def requirements() -> list[str]:
     """The runtime requirements: requirements.txt's lines, one list for `pip install -r` and the package."""
     with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "requirements.txt")) as f:
@@ -57,13 +63,16 @@ setup(
     ext_modules=[
         CppExtension(
             name="drwkv._C",
-            sources=sorted(glob.glob("csrc/*.cpp")),
+            sources=kernel_sources(),
             include_dirs=[os.path.abspath("csrc"), eigen_include_dir()],
             extra_compile_args={"cxx": cxx_flags},
             extra_link_args=["-fopenmp"],
         )
     ],
     cmdclass={"build_ext": BuildExtension},
+    # The D'Claw ids in gymnasium's plugin group. gymnasium 1.x no longer loads this group by itself, so
+    # `import drwkv` registers the same ids (without importing mujoco); register_envs is idempotent.
+    entry_points={"gymnasium.envs": ["drwkv = drwkv_envs.registration:register_envs"]},
     install_requires=requirements(),
     python_requires=">=3.10",
 )
