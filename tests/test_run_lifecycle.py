@@ -18,6 +18,7 @@ from test_train import dataset_file, tiny_args  # noqa: F401 (dataset_file: a sh
 from drwkv.datasets import write_d4rl
 from drwkv.lifelong import LifelongRun
 from drwkv.lifelong import main as lifelong_main
+from drwkv.run_lock import LOCK_FILE
 from drwkv.train import main as train_main
 from drwkv.training.interrupts import Interrupted
 from drwkv.training.run_files import CsvLog, plot_training_curves
@@ -113,14 +114,16 @@ def test_experts_train_signal_checkpoints_and_resumes(tmp_path, monkeypatch, cap
 def test_rerunning_a_finished_run_changes_nothing_unless_asked_for_more(dataset_file, tmp_path, capsys):
     out = tmp_path / "run"
     assert train_main(tiny_args(dataset_file, out)) == 0
-    before = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in out.iterdir() if p.is_file()}
+    # The run's files; the lock file (drwkv.run_lock) holds whichever session last held the folder.
+    files = lambda: {p.name: (p.stat().st_mtime_ns, p.read_bytes())  # noqa: E731
+                     for p in out.iterdir() if p.is_file() and p.name != LOCK_FILE}
+    before = files()
     first = capsys.readouterr().out
     assert train_main(tiny_args(dataset_file, out)) == 0
     captured = capsys.readouterr()
     assert "is a finished run of 12 updates; nothing to do" in captured.err
     assert captured.out == first  # the same summary lines
-    after = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in out.iterdir() if p.is_file()}
-    assert after == before
+    assert files() == before
     # More updates continue it: one more evaluation row, a new summary.
     assert train_main(tiny_args(dataset_file, out, updates=16)) == 0
     assert json.loads((out / "summary.json").read_text())["updates"] == 16
