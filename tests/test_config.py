@@ -147,6 +147,15 @@ def test_every_flag_has_a_help_line_with_its_default(config_cls, presets):
         assert "(default: 100)" in text and "--tasks INT,... the D'Claw valves in the order" in text
 
 
+def test_the_experts_flags_have_help_lines_too():
+    from drwkv.experts.config import ExpertTrainConfig, LevelsConfig
+    from drwkv.flags import field_comments
+
+    for config_cls in (ExpertTrainConfig, LevelsConfig):
+        comments = field_comments(config_cls)
+        assert all(comments.values()), [name for name, text in comments.items() if not text]
+
+
 def test_tuples_are_one_comma_separated_list_on_every_command(capsys):
     from drwkv.lifelong import PRESETS as LIFELONG_PRESETS
 
