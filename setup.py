@@ -47,7 +47,10 @@ def requirements() -> list[str]:
 # -march=native: the kernels are built on the machine that runs them (pip install -e .).
 # DRWKV_PORTABLE=1 builds for a generic x86-64-v3 target instead (e.g. for a wheel).
 arch = ["-march=x86-64-v3"] if os.environ.get("DRWKV_PORTABLE") else ["-march=native"]
-cxx_flags = ["-O3", "-fopenmp", "-std=c++17", "-DEIGEN_NO_DEBUG", *arch]
+# -g0: no debug info (Python's default flags add -g); it was half the extension's size and pushed the wheel
+# towards its 25 MB budget. Build with DRWKV_DEBUG=1 to keep it.
+debug = [] if os.environ.get("DRWKV_DEBUG") else ["-g0"]
+cxx_flags = ["-O3", "-fopenmp", "-std=c++17", "-DEIGEN_NO_DEBUG", *arch, *debug]
 
 setup(
     name="drwkv",
