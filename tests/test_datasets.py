@@ -547,6 +547,9 @@ def test_data_list_folds_snapshots_and_its_table_rows_match_the_header(tmp_path,
     catalog.dclaw_dataset(0, episodes=1, cache=tmp_path, batch=1)
     assert data_cli.main(["--cache-dir", str(tmp_path), "list"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert "hopper-medium-snapshot-* (18)" in lines[0] and "hopper-medium-snapshot-00010000" not in lines[0]
+    families = lines[1:lines.index(next(line for line in lines if line.startswith("cached datasets")))]
+    assert lines[0] == "committed policies:" and len(families) == 4  # one line per family
+    assert "  hopper: expert, medium, medium-snapshot-* (18)" in families
+    assert families[0] == "  dclaw: " + ", ".join(f"T{k}" for k in range(10))
     table = [line for line in lines if line.startswith("|")]
     assert len(table) == 3 and len({line.count("|") for line in table}) == 1

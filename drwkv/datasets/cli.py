@@ -52,6 +52,15 @@ def policy_summary(names: list[str]) -> list[str]:
     return sorted(folded + [f"{stem}-* ({count})" for stem, count in series.items()])
 
 
+def policy_families(names: list[str]) -> list[str]:
+    """One line per family (the name's first word): 'hopper: expert, medium, medium-snapshot-* (18)'."""
+    families: dict[str, list[str]] = {}
+    for entry in policy_summary(names):
+        family, _, rest = entry.partition("-")
+        families.setdefault(family, []).append(rest or family)
+    return [f"  {family}: {', '.join(members)}" for family, members in sorted(families.items())]
+
+
 def _row(dataset: TrajectoryDataset) -> str:
     s = dataset.summary()
     seconds = dataset.metadata.extra.get("build_seconds")
@@ -169,7 +178,8 @@ def _run(args) -> int:
                           "ref_min_score": dataset.metadata.ref_min_score,
                           "ref_max_score": dataset.metadata.ref_max_score}, indent=1))
     elif args.command == "list":
-        print("committed policies:", ", ".join(policy_summary(available_policies(args.policy_dir))) or "none")
+        families = policy_families(available_policies(args.policy_dir))
+        print("committed policies:" + ("" if families else " none"), *families, sep="\n")
         folder = cache_dir(args.cache_dir) / "datasets"
         files = sorted(folder.glob("*.hdf5")) if folder.is_dir() else []
         print(f"cached datasets in {folder}:" + ("" if files else " none"))
