@@ -245,7 +245,7 @@ class TestCluster:
                                   stderr=subprocess.STDOUT, text=True)
         short = [out / "updates=4" / f"seed={s}" for s in (0, 1)]
         long = [out / f"updates={LONG}" / f"seed={s}" for s in (0, 1)]
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300  # a guard against a hang, not a timing: shared cores may be 10x busy
         while not (all((d / "summary.json").exists() for d in short)
                    and any((d / "checkpoint.pt").exists() for d in long)):
             assert driver.poll() is None and time.monotonic() < deadline, driver.communicate()[0]
