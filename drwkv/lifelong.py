@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from drwkv.datasets.registry import DCLAW_VALVES
 from drwkv.flags import parse_config
@@ -38,11 +39,15 @@ from drwkv.training.replay import POLICIES, ReplayBuffer
 from drwkv.training.resume import check_resumable, config_defaults
 from drwkv.training.run_files import write_json
 from drwkv.training.segments import Batch
+from drwkv.training.startup import UpdateClock, check_batch_memory, far_target_warnings
 from drwkv.policy import MODEL_FILE, POLICY_FILE
 from drwkv.run_lock import run_lock
 from drwkv.training.trainer import CHECKPOINT_NAME
 
 STRATEGIES = ("replay", "finetune", "multitask", "ewc")
+# Fewer updates per task than this learn no valve with the smoke preset's model (measured: 50 updates per task
+# on T0-T2 give success 0 everywhere; the single-task default learns T0 in 1,000 updates).
+SHORT_TASK_UPDATES = 1_000
 
 
 # A run builds a dataset per task and evaluates every task after each one: smaller datasets, fewer episodes.
@@ -128,6 +133,7 @@ PRESETS = {
 class LifelongRun:
     def __init__(self, config: LifelongConfig):
         self.config = c = config
+        check_batch_memory(c)
         parts = assemble_run(c, c.dataset_names(), c.normalization)
         self.datasets, self.normalizers, self.samplers = parts.datasets, parts.normalizers, parts.samplers
         self.trainer = parts.trainer
@@ -143,6 +149,7 @@ class LifelongRun:
         self.success = np.full((n, n), np.nan)
         self.published_returns = np.full((n, n), np.nan)
         self.stages_done = 0
+        self.writer = None  # TensorBoard's, while a session runs with --tensorboard
         self.eval_seconds = 0.0  # summed over every session of the run, like the trainer's elapsed_s
 
     # --- batches -------------------------------------------------------------------------------------
@@ -292,6 +299,31 @@ class LifelongRun:
             self.load(out)
             print(f"resuming {out} after {self.stages_done} of {len(c.tasks)} tasks (update {trainer.state.step})",
                   file=sys.stderr)
+        notes = [note for d, target in zip(self.datasets, self.targets)
+                 for note in far_target_warnings([target], d.episode_returns, d.metadata.name)]
+        print("\n".join([*notes, f"run directory: {out}" + (f" (TensorBoard: tensorboard --logdir {out / 'tensorboard'})"
+                                                            if c.tensorboard else "")]), file=sys.stderr, flush=True)
+        self.writer = None
+        if c.tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(out / "tensorboard"), purge_step=self.stages_done + 1)
+        try:
+            self._learn_tasks(out)
+        finally:
+            if self.writer:
+                self.writer.close()
+        self.save_policy(out)
+        return self.results()
+
+    def _learn_tasks(self, out: Path) -> None:
+        c, trainer = self.config, self.trainer
+        clock = UpdateClock(trainer.state.step, len(c.tasks) * c.updates_per_task)
+
+        def tick(step: int) -> None:
+            if (cost := clock.tick(step)) is not None:
+                tqdm.write(cost, file=sys.stderr)
+
         for stage in range(self.stages_done, len(c.tasks)):
             # A task starts with a fresh optimiser (the multitask ceiling is one joint run: one optimiser
             # and warmup); a task resumed part-way keeps the checkpoint's.
@@ -300,7 +332,8 @@ class LifelongRun:
                 trainer.reset_optimizer(c.learning_rate, c.weight_decay, c.betas, c.warmup_steps)
             trainer.train((stage + 1) * c.updates_per_task, next_batch=lambda: self.next_batch(stage),
                           on_checkpoint=lambda step: self.save(out),  # on a signal only (checkpoint_every=0)
-                          progress=c.progress, description=f"task {stage + 1}/{len(c.tasks)} (T{c.tasks[stage]})")
+                          progress=c.progress, description=f"task {stage + 1}/{len(c.tasks)} (T{c.tasks[stage]})",
+                          bar_start=stage * c.updates_per_task, every=1, on_every=tick)
             if c.strategy == "replay":
                 self.buffer.end_task(stage, self.samplers[stage].episode_lengths, trainer.rng)
             if self.ewc:
@@ -316,12 +349,24 @@ class LifelongRun:
             print(f"after T{c.tasks[stage]} ({stage + 1}/{len(c.tasks)}, update {trainer.state.step}): J_LRL "
                   f"{j_lrl(self.success[: stage + 1])[-1]:.2f}, success on all tasks "
                   f"{np.nanmean(self.success[stage]):.2f}", file=sys.stderr, flush=True)
+            self.write_scalars(stage)
             if c.save_every_task:
                 trainer.model.save(out / f"model-after-T{c.tasks[stage]}.pt")
             if (signum := pending()) is not None and stage + 1 < len(c.tasks):
                 raise Interrupted(signum, f"after task {stage + 1} of {len(c.tasks)}")
-        self.save_policy(out)
-        return self.results()
+
+    def write_scalars(self, stage: int) -> None:
+        """TensorBoard's per-task scalars after ``stage``: J_LRL, the mean success, each task's success and return."""
+        if not self.writer:
+            return
+        tasks_learned = stage + 1
+        self.writer.add_scalar("lifelong/j_lrl", j_lrl(self.success[:tasks_learned])[-1], tasks_learned)
+        self.writer.add_scalar("lifelong/mean_success_all_tasks", float(np.nanmean(self.success[stage])),
+                               tasks_learned)
+        for j, task in enumerate(self.config.tasks):
+            self.writer.add_scalar(f"success/T{task}", float(self.success[stage, j]), tasks_learned)
+            self.writer.add_scalar(f"return/T{task}", float(self.returns[stage, j]), tasks_learned)
+        self.writer.flush()
 
     def save_policy(self, out: Path) -> None:
         """model.pt and policy.json, so that ``Policy.load(out, task=k)`` deploys the model on valve k (each
@@ -372,6 +417,10 @@ def main(argv: list[str] | None = None) -> int:
           f"{results['mean_success_all_tasks'][-1]:.3f}; FWT {t['fwt']:.3f}, NBT "
           f"{'n/a' if t['nbt'] is None else format(t['nbt'], '.3f')}, AUC {t['auc']:.3f}")
     print(f"results: {config.output_dir() / 'results.json'}")
+    if max(results["mean_success_all_tasks"]) == 0 and config.updates_per_task < SHORT_TASK_UPDATES:
+        print(f"note: no success anywhere is what {config.updates_per_task} updates per task give (--preset smoke "
+              "checks that the run works end to end; it is too short to learn a valve, the default preset's "
+              f"{LifelongConfig.updates_per_task:,} updates per task are not)")
     return 0
 
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from drwkv.datasets import TrajectoryDataset
 from drwkv.flags import parse_config
@@ -28,6 +29,7 @@ from drwkv.training.interrupts import Interrupted
 from drwkv.training.resume import check_resumable, config_defaults
 from drwkv.training.run_files import CsvLog, finite_or_none, plot_training_curves, write_json
 from drwkv.training.segments import StateNormalizer
+from drwkv.training.startup import UpdateClock, check_batch_memory, far_target_warnings, long_episode_note
 from drwkv.training.trainer import CHECKPOINT_NAME, Trainer
 
 
@@ -68,6 +70,15 @@ def _eval_row(step: int, result: EvalResult, dataset: TrajectoryDataset) -> dict
             "success_rate": result.success_rate, "episodes": len(result.returns)}
 
 
+def eval_line(row: dict) -> str:
+    """One evaluation as the console shows it while the run goes on."""
+    score, success = row["normalized_score"], row["success_rate"]
+    return (f"evaluation after update {row['step']}: return {row['return_mean']:.1f} ± {row['return_std']:.1f}"
+            + (f", normalised score {score:.1f}" if score is not None else "")
+            + (f", success {100 * success:.0f}%" if success is not None else "")
+            + f" (target {row['target_return']:g}, {row['episodes']} episodes)")
+
+
 def finished_summary(out: Path, config: TrainConfig) -> dict | None:
     """The summary of the finished run in ``out`` if ``config`` asks for no more updates than it ran.
 
@@ -105,10 +116,16 @@ def run(config: TrainConfig) -> dict:
 
 def train_in(out: Path, config: TrainConfig) -> dict:
     """Trains (or resumes) the run in ``out``, whose lock the caller holds."""
+    check_batch_memory(config)
     run_ = prepare(config)
     trainer, dataset = run_.trainer, run_.dataset
     print(f"{dataset.metadata.name}: {dataset.num_episodes} episodes; evaluated in "
           f"{dataset.metadata.env_description()}", file=sys.stderr)
+    notes = far_target_warnings(run_.target_returns, dataset.episode_returns, dataset.metadata.name)
+    notes.append(long_episode_note(dataset.episode_lengths, config.max_ep_len, dataset.metadata.name))
+    notes.append(f"run directory: {out}" + (f" (TensorBoard: tensorboard --logdir {out / 'tensorboard'})"
+                                            if config.tensorboard else ""))
+    print("\n".join(note for note in notes if note), file=sys.stderr, flush=True)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / CHECKPOINT_NAME
     resume_step, earlier_wall_s = None, 0.0
@@ -161,6 +178,7 @@ def train_in(out: Path, config: TrainConfig) -> dict:
             policy_time[1] += result.policy_calls
             eval_log.append(row)
             rows.append(row)
+            tqdm.write(eval_line(row), file=sys.stderr)
             if writer:
                 for key in ("return_mean", "normalized_score", "success_rate"):
                     if row[key] is not None:
@@ -173,7 +191,11 @@ def train_in(out: Path, config: TrainConfig) -> dict:
     def save(step: int) -> None:
         trainer.save_checkpoint(checkpoint, extra={"wall_s": earlier_wall_s + time.perf_counter() - start})
 
+    clock = UpdateClock(trainer.state.step, config.updates)
+
     def maybe_evaluate(step: int) -> None:
+        if (cost := clock.tick(step)) is not None:
+            tqdm.write(cost, file=sys.stderr)
         if config.evaluates_at(step):
             evaluate_all(step)
 

@@ -119,3 +119,129 @@ def test_cluster_endpoints():
     assert cluster_endpoint("auto") is None
     with pytest.raises(ValueError, match="port must be a number"):
         cluster_endpoint("head:abc")
+
+
+# --- what a run says as it goes --------------------------------------------------------------------------
+def test_a_run_names_its_folder_first_then_its_cost_and_each_evaluation(dataset_file, tmp_path, capsys):
+    from drwkv.train import main as train_main
+
+    out = tmp_path / "run"
+    assert train_main(tiny(dataset_file, out, "--updates", "12", "--eval-every", "6", "--tensorboard",
+                           "--target-returns", "1000", "--max-ep-len", "20")) == 0
+    err = capsys.readouterr().err.splitlines()
+    first_eval = next(i for i, line in enumerate(err) if line.startswith("evaluation after update 6: return "))
+    assert err.index(f"run directory: {out} (TensorBoard: tensorboard --logdir {out / 'tensorboard'})") < first_eval
+    assert any(line.startswith("evaluation after update 12: return ") and "success" in line for line in err)
+    cost = next(line for line in err if " ms per update (measured over 5): " in line)
+    assert "updates left, ETA " in cost and err.index(cost) < first_eval
+    assert any(line.startswith("warning: target return 1,000 is ") for line in err)
+    assert any(line.startswith("note: episodes in synthetic-dclaw run to 40 steps, more than max_ep_len 20")
+               for line in err)
+
+
+def test_the_update_clock_reports_once_and_warns_of_a_long_run(monkeypatch):
+    from drwkv.training import startup
+
+    now = [0.0]
+    monkeypatch.setattr(startup.time, "perf_counter", lambda: now[0])
+    clock = startup.UpdateClock(first_step=0, last_step=10_000)
+    lines = []
+    for step in range(1, 20):
+        now[0] += 2.0  # two seconds per update
+        lines.append(clock.tick(step))
+    reports = [line for line in lines if line]
+    assert len(reports) == 1 and lines.index(reports[0]) == 5  # after update 6: updates 2-6 timed
+    assert reports[0].startswith("2000 ms per update (measured over 5): 9,994 updates left, ETA 5.6 h")
+    assert "\nwarning: this run will train for about 5.6 h" in reports[0]
+    short = startup.UpdateClock(first_step=0, last_step=100)
+    assert not any("warning" in (short.tick(step) or "") for step in range(1, 10))
+
+
+def test_start_up_refuses_a_batch_that_cannot_fit_an_empty_out_and_explains_long_episodes(tmp_path):
+    import numpy as np
+
+    from drwkv.training.config import TrainConfig
+    from drwkv.training.startup import check_batch_memory, far_target_warnings, long_episode_note
+
+    with pytest.raises(ValueError, match=r"batch_size 1,000,000,000 needs at least .* GiB per update"):
+        check_batch_memory(TrainConfig(batch_size=1_000_000_000))
+    check_batch_memory(TrainConfig())  # the default run fits anywhere
+    check_batch_memory(TrainConfig(batch_size=4096, embed_dim=128, n_layers=3, kind="dt"), available=16 * 2**30)
+    with pytest.raises(ValueError, match="out must name a directory, got an empty string"):
+        TrainConfig(out="")
+    assert long_episode_note(np.array([40, 30]), 40, "x") is None
+    assert "run to 40 steps, more than max_ep_len 20" in long_episode_note(np.array([40, 30]), 20, "x")
+    assert far_target_warnings([12_000.0, 3_000.0], np.array([1_500.0, 900.0]), "dclaw") == [
+        "warning: target return 12,000 is 8.0x the best episode return in dclaw (1,500.0); the model is "
+        "conditioned on returns it never saw (--target-returns sets them)"]
+    assert far_target_warnings([12_000.0], np.array([-5.0]), "x") == []
+
+
+def test_lifelong_counts_each_task_from_zero_and_writes_per_task_scalars(tmp_path, capsys):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from drwkv.lifelong import LifelongConfig, LifelongRun
+
+    files = []
+    for t in (0, 1):
+        path = tmp_path / f"T{t}.hdf5"
+        write_d4rl(synthetic_dataset(episodes=4, seed=t, env_id=f"drwkv/DClawTurnFixed-T{t}-v1"), path)
+        files.append(str(path))
+    out = tmp_path / "run"
+    LifelongRun(LifelongConfig(tasks=(0, 1), datasets=tuple(files), kind="dt", embed_dim=16, n_layers=1,
+                               head_size=8, updates_per_task=4, batch_size=6, warmup_steps=2, eval_episodes=1,
+                               replay_capacity=50, out=str(out), tensorboard=True, published_score=False)).run()
+    err = capsys.readouterr().err
+    assert "task 2/2 (T1):   0%|          | 0/4" in err and "task 2/2 (T1): 100%|██████████| 4/4" in err
+    events = EventAccumulator(str(out / "tensorboard"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"lifelong/j_lrl", "lifelong/mean_success_all_tasks", "success/T0", "success/T1", "return/T1"} <= tags
+    assert [e.step for e in events.Scalars("lifelong/j_lrl")] == [1, 2]
+
+
+# --- D4RL's own files ----------------------------------------------------------------------------------
+def _d4rl_layout_file(path: Path, obs_dim: int = 11, act_dim: int = 3) -> Path:
+    """A file as D4RL ships them: the flat arrays, no record of the environment."""
+    import h5py
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    n = 60
+    timeouts = np.zeros(n, bool)
+    timeouts[29::30] = True
+    with h5py.File(path, "w") as f:
+        f["observations"] = rng.normal(size=(n, obs_dim)).astype(np.float32)
+        f["actions"] = rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32)
+        f["rewards"] = rng.normal(size=n).astype(np.float32)
+        f["terminals"] = np.zeros(n, bool)
+        f["timeouts"] = timeouts
+    return path
+
+
+def test_a_d4rl_file_is_evaluated_in_its_gymnasium_v5_environment_and_says_so(tmp_path, capsys):
+    from drwkv.datasets.d4rl import d4rl_environment
+    from drwkv.train import main as train_main
+
+    assert d4rl_environment("hopper-medium-v2") == "Hopper-v5"
+    assert d4rl_environment("halfcheetah-medium-replay-v0") == "HalfCheetah-v5"
+    assert d4rl_environment("walker2d-expert") == "Walker2d-v5" and d4rl_environment("ant-random-v1") == "Ant-v5"
+    assert d4rl_environment("hopper-v2") is None and d4rl_environment("my-data") is None
+    path = _d4rl_layout_file(tmp_path / "hopper-medium-v2.hdf5")
+    assert train_main(tiny(path, tmp_path / "run", "--updates", "2", "--max-ep-len", "30")) == 0
+    err = capsys.readouterr().err
+    assert ("hopper-medium-v2.hdf5: a D4RL file, which records no environment: evaluated in Hopper-v5 (gymnasium's "
+            "v5 of D4RL's hopper; --env-id chooses another)") in err.splitlines()
+    import json
+
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["env_id"] == "Hopper-v5"
+
+
+def test_a_file_that_names_no_known_environment_is_told_about_env_id(tmp_path, capsys):
+    from drwkv.train import main as train_main
+
+    path = _d4rl_layout_file(tmp_path / "my-robot-log.hdf5")
+    assert train_main(tiny(path, tmp_path / "run")) == 2
+    err = capsys.readouterr().err.strip()
+    assert "which is not registered: name the gymnasium environment it was recorded in with --env-id" in err
+    assert "\n" not in err

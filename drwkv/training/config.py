@@ -198,11 +198,14 @@ class RunConfig:
     # The run directory; default: runs/<dataset>/<kind>/seed<seed> (drwkv.train) or
     # runs/lifelong/<kind>-<method>/seed<seed> (drwkv.lifelong), under the current directory.
     out: str | None = None
-    num_threads: int = 0  # torch intra-op threads; 0 keeps torch's default
+    num_threads: int = 0  # torch intra-op threads; 0 keeps torch's default (one per core)
     progress: bool = True  # progress bars on stderr
+    tensorboard: bool = True  # TensorBoard event files in <out>/tensorboard (lifelong: per-task scalars)
 
     def check_run(self) -> None:
         check_at_least(self, 0, "seed", "num_threads")
+        if self.out is not None and not self.out.strip():
+            raise ValueError("out must name a directory, got an empty string (leave --out out for the default)")
 
     def default_output_dir(self) -> Path:
         raise NotImplementedError
@@ -250,7 +253,6 @@ class TrainConfig(SharedConfig):
     other_eval_modes: tuple[str, ...] = ()
     checkpoint_every: int = 250  # updates between checkpoints (a signal also writes one)
     log_every: int = 25  # updates between rows of metrics.csv
-    tensorboard: bool = True  # TensorBoard event files in <out>/tensorboard
 
     def __post_init__(self):
         self.check_shared()

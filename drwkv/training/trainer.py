@@ -218,14 +218,18 @@ class Trainer:
     def train(self, until_step: int, *, log_every: int = 25, on_log: Callable[[int, float, float], None] | None = None,
               every: int = 0, on_every: Callable[[int], None] | None = None, checkpoint_every: int = 0,
               on_checkpoint: Callable[[int], None] | None = None, progress: bool = True,
-              description: str = "training", next_batch: Callable[[], Batch] | None = None) -> None:
+              description: str = "training", next_batch: Callable[[], Batch] | None = None,
+              bar_start: int = 0) -> None:
         """Updates until ``self.state.step == until_step``, calling the hooks on their schedules.
+
+        The progress bar counts the updates from ``bar_start`` (lifelong learning: the task's first update).
 
         Batches come from ``next_batch`` when given (lifelong learning mixes replay in), else the sampler.
         A SIGINT or SIGTERM ends the loop after the current update: ``on_checkpoint`` is called (if it was
         not just called) and ``Interrupted`` is raised.
         """
-        bar = tqdm(total=until_step, initial=self.state.step, desc=description, disable=not progress,
+        bar = tqdm(total=until_step - bar_start, initial=self.state.step - bar_start, desc=description,
+                   disable=not progress,
                    dynamic_ncols=True)
         losses: list[float] = []
         try:
