@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import sys
 import warnings
 from pathlib import Path
 
@@ -22,6 +24,20 @@ REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals", "timeouts")
 # Our metadata lives under metadata/ as scalar datasets, the way D4RL stores its own (attributes are
 # invisible to D4RL's loader, which walks datasets only).
 METADATA_PREFIX = "metadata/drwkv_"
+
+
+# D4RL's locomotion datasets by file name (hopper-medium-v2, ant-medium-expert-v0, ...): their environment,
+# which D4RL's files do not record, as gymnasium's v5 (the MuJoCo version the package's own builds use).
+D4RL_ENVIRONMENTS = {"hopper": "Hopper-v5", "halfcheetah": "HalfCheetah-v5", "walker2d": "Walker2d-v5",
+                     "ant": "Ant-v5"}
+D4RL_NAME = re.compile(r"^(hopper|halfcheetah|walker2d|ant)-(random|medium|medium-replay|medium-expert|expert)"
+                       r"(-v[0-2])?$")
+
+
+def d4rl_environment(name: str) -> str | None:
+    """The gymnasium v5 id of a D4RL locomotion dataset name ('hopper-medium-v2' -> 'Hopper-v5'), else None."""
+    match = D4RL_NAME.match(name.lower())
+    return D4RL_ENVIRONMENTS[match.group(1)] if match else None
 
 
 def _read_text(group: h5py.Group, key: str) -> str | None:
@@ -91,7 +107,10 @@ def read_d4rl(path: str | os.PathLike, env_id: str | None = None, name: str | No
     if next_observations is not None:
         next_observations = as_float32(next_observations, context, "next_observations")
 
-    env = env_id or stored_env or path.stem
+    env = env_id or stored_env or d4rl_environment(path.stem) or path.stem
+    if not (env_id or stored_env) and env != path.stem:
+        print(f"{path.name}: a D4RL file, which records no environment: evaluated in {env} (gymnasium's v5 of "
+              f"D4RL's {path.stem.split('-')[0]}; --env-id chooses another)", file=sys.stderr)
     default_min, default_max = reference_scores(env if env_id or stored_env else path.name)
     metadata = DatasetMetadata(
         name=name or stored_name or path.stem,

@@ -42,7 +42,8 @@ def check_env_matches(dataset: TrajectoryDataset) -> None:
     env_id = dataset.metadata.env_id
     if env_id not in gym.registry:
         raise ValueError(
-            f"dataset {dataset.metadata.name!r} names environment {env_id!r}, which is not registered"
+            f"dataset {dataset.metadata.name!r} names environment {env_id!r}, which is not registered: "
+            "name the gymnasium environment it was recorded in with --env-id (drwkv.train), e.g. --env-id Hopper-v5"
         )
     env = gym.make(env_id, **dataset.metadata.env_make_kwargs())  # as recorded: kwargs and time limit
     try:
