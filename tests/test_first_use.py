@@ -245,3 +245,27 @@ def test_a_file_that_names_no_known_environment_is_told_about_env_id(tmp_path, c
     err = capsys.readouterr().err.strip()
     assert "which is not registered: name the gymnasium environment it was recorded in with --env-id" in err
     assert "\n" not in err
+
+
+# --- smaller points -----------------------------------------------------------------------------------
+def test_a_lifelong_run_too_short_to_learn_says_its_zeros_are_expected(tmp_path, capsys):
+    from drwkv.lifelong import main as lifelong_main
+
+    path = tmp_path / "T0.hdf5"
+    write_d4rl(synthetic_dataset(episodes=4, seed=0), path)
+    assert lifelong_main(["--tasks", "0", "--datasets", str(path), "--kind", "dt", "--embed-dim", "16",
+                          "--n-layers", "1", "--head-size", "8", "--updates-per-task", "3", "--batch-size", "6",
+                          "--warmup-steps", "1", "--eval-episodes", "1", "--no-published-score", "--no-progress",
+                          "--no-tensorboard", "--out", str(tmp_path / "run")]) == 0
+    out = capsys.readouterr().out
+    assert "note: no success anywhere is what 3 updates per task give (--preset smoke checks" in out
+
+
+def test_help_texts_name_both_expert_algorithms_and_what_zero_threads_means(capsys):
+    from drwkv.experts.cli import parser
+    from drwkv.train import main as train_main
+
+    assert "SAC" in parser().format_help() and "TQC" in parser().format_help()
+    with pytest.raises(SystemExit):
+        train_main(["--help"])
+    assert "0 keeps torch's default (one per core)" in " ".join(capsys.readouterr().out.split())
