@@ -79,9 +79,9 @@ def test_x070_initialisation_values():
         for index, gain in enumerate((1.0, 0.1, 1.0)):
             w = att.rkv.weight[index]
             torch.testing.assert_close(w.t() @ w, gain**2 * torch.eye(C), atol=1e-5, rtol=0)
-        assert att.output.abs().sum() == 0 and ffn.value.abs().sum() == 0
-        assert ffn.key.shape == (C, 4 * C)
-        torch.testing.assert_close(ffn.key @ ffn.key.t(), 4.0 * torch.eye(C), atol=1e-4, rtol=0)
+        assert att.output.abs().sum() == 0 and ffn.value.weight.abs().sum() == 0
+        assert ffn.key.weight.shape == (4 * C, C)
+        torch.testing.assert_close(ffn.key.weight.t() @ ffn.key.weight, 4.0 * torch.eye(C), atol=1e-4, rtol=0)
     decay = -torch.nn.functional.softplus(-model.backbone.blocks[0].att.w0) - 0.5
     assert decay.max() < -0.5  # x070's soft clamp: every decay factor exp(-exp(w)) > 0.545
     assert math.exp(-math.exp(decay.max().item())) > 0.545

@@ -295,7 +295,10 @@ def _init_weights(module: nn.Module) -> None:
     LoRA factors, and the StackedLinear maps, whose constructor draws this same N(0, 0.02)) keep the
     values their constructors gave them. DT's fused q/k/v map is
     Xavier-uniform, as CORL's nn.MultiheadAttention initialises its in_proj (``apply`` visits the
-    attention after its Linear children, so this overrides their GPT init)."""
+    attention after its Linear children, so this overrides their GPT init). A Linear marked
+    ``keeps_init`` (drwkv7's x070 maps) keeps its constructor's values too."""
+    if getattr(module, "keeps_init", False):
+        return
     if isinstance(module, CausalSelfAttention):
         nn.init.xavier_uniform_(module.qkv.weight)
         nn.init.zeros_(module.qkv.bias)

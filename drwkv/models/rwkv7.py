@@ -137,8 +137,12 @@ class ChannelMix7(nn.Module):
         _, ratio_1_to_almost0 = layer_ratios(init_layer, n_layers)
         ddd = torch.arange(embed_dim, dtype=torch.float32) / embed_dim
         self.mix = nn.Parameter(ddd.pow(ratio_1_to_almost0**4).view(1, 1, embed_dim))
-        self.key = nn.Parameter(orthogonal(hidden, embed_dim, 1.0).t().contiguous())  # (in, out)
-        self.value = nn.Parameter(torch.zeros(hidden, embed_dim))
+        self.key = nn.Linear(embed_dim, hidden, bias=False)
+        self.value = nn.Linear(hidden, embed_dim, bias=False)
+        with torch.no_grad():
+            self.key.weight.copy_(orthogonal(hidden, embed_dim, 1.0))
+            self.value.weight.zero_()
+        self.key.keeps_init = self.value.keeps_init = True  # not the Decision models' N(0, 0.02)
 
     def forward(self, x, prev, outputs: slice | None = None):
         """Outputs at every position, or only at ``outputs`` (the mix is token-local)."""
@@ -148,7 +152,7 @@ class ChannelMix7(nn.Module):
         else:
             x_out, before = x[:, outputs], token_shift(x, prev)[:, outputs]
             mixed = token_mix(x_out.reshape(-1, 1, C), before.reshape(-1, C), self.mix)
-        out = ReluSquare.apply(mixed.view(-1, C) @ self.key) @ self.value
+        out = self.value(ReluSquare.apply(self.key(mixed.view(-1, C))))
         return out.view(B, -1, C), x[:, -1]
 
 
