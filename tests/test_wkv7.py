@@ -315,3 +315,27 @@ def test_wrong_rank_and_dtype_are_refused():
         ops.wkv7(*inputs[:5], [1.0], inputs[6])
     with pytest.raises(TypeError, match="wkv7: k has dtype Float but r has Double"):
         RAW(inputs[0], inputs[1], inputs[2].float(), *inputs[3:])
+
+
+@pytest.mark.parametrize("where", INPUT_NAMES)
+def test_fake_kernels_refuse_what_the_kernel_refuses(where):
+    """Tracing (FakeTensorMode, as torch.compile and opcheck use) refuses a wrong shape or dtype, naming
+    the argument; a correct call gives the kernel's output shapes."""
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    inputs = make_inputs(2, 5, 2, 4, dtype=torch.float32)
+    with FakeTensorMode() as mode:
+        fake = [mode.from_tensor(t) for t in inputs]
+        y, s = RAW(*fake)
+        assert y.shape == (2, 5, 2, 4) and s.shape == (2, 2, 4, 4)
+        index = INPUT_NAMES.index(where)
+        for bad in (fake[index][..., :3], fake[index].to(torch.float16)):
+            changed = list(fake)
+            changed[index] = bad
+            # r sets (B,T,H,N): a narrowed r makes w the first argument that disagrees with it.
+            named = "(r|w)" if where == "r" else where
+            with pytest.raises(RuntimeError, match=rf"wkv7_forward: {named}\b"):
+                RAW(*changed)
+        grads = (torch.empty(2, 5, 2, 4), torch.empty(2, 2, 4, 3))
+        with pytest.raises(RuntimeError, match="wkv7_backward: grad_state must have shape"):
+            torch.ops.drwkv.wkv7_backward.default(*fake, *grads)
