@@ -45,9 +45,9 @@ from drwkv.run_lock import run_lock
 from drwkv.training.trainer import CHECKPOINT_NAME
 
 STRATEGIES = ("replay", "finetune", "multitask", "ewc")
-# Fewer updates per task than this learn no valve with the smoke preset's model (measured: 50 updates per task
-# on T0-T2 give success 0 everywhere; the single-task default learns T0 in 1,000 updates).
-SHORT_TASK_UPDATES = 1_000
+# Fewer updates per task than this learn no valve with the smoke preset's model (measured on 2 cores: 50 updates
+# per task on T0-T2 give success 0 everywhere, 300 on T0 give 1 success in 5 episodes).
+SHORT_TASK_UPDATES = 300
 
 
 # A run builds a dataset per task and evaluates every task after each one: smaller datasets, fewer episodes.

@@ -114,6 +114,16 @@ def run(config: TrainConfig) -> dict:
         return train_in(out, config)
 
 
+def startup_notes(out: Path, run_: Run) -> str:
+    """What the console says before training: warnings about the targets and episode lengths, the run directory."""
+    config, dataset = run_.config, run_.dataset
+    notes = far_target_warnings(run_.target_returns, dataset.episode_returns, dataset.metadata.name)
+    notes.append(long_episode_note(dataset.episode_lengths, config.max_ep_len, dataset.metadata.name))
+    notes.append(f"run directory: {out}" + (f" (TensorBoard: tensorboard --logdir {out / 'tensorboard'})"
+                                            if config.tensorboard else ""))
+    return "\n".join(note for note in notes if note)
+
+
 def train_in(out: Path, config: TrainConfig) -> dict:
     """Trains (or resumes) the run in ``out``, whose lock the caller holds."""
     check_batch_memory(config)
@@ -121,11 +131,7 @@ def train_in(out: Path, config: TrainConfig) -> dict:
     trainer, dataset = run_.trainer, run_.dataset
     print(f"{dataset.metadata.name}: {dataset.num_episodes} episodes; evaluated in "
           f"{dataset.metadata.env_description()}", file=sys.stderr)
-    notes = far_target_warnings(run_.target_returns, dataset.episode_returns, dataset.metadata.name)
-    notes.append(long_episode_note(dataset.episode_lengths, config.max_ep_len, dataset.metadata.name))
-    notes.append(f"run directory: {out}" + (f" (TensorBoard: tensorboard --logdir {out / 'tensorboard'})"
-                                            if config.tensorboard else ""))
-    print("\n".join(note for note in notes if note), file=sys.stderr, flush=True)
+    print(startup_notes(out, run_), file=sys.stderr, flush=True)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / CHECKPOINT_NAME
     resume_step, earlier_wall_s = None, 0.0
