@@ -198,12 +198,13 @@ def test_recipe_expands_to_checked_trials(tmp_path):
         if config.kind == "dt":
             assert not config.state_carry and config.eval_mode is None  # over its K-step window
         else:  # DRWKV: trained on episode lanes, evaluated recurrently
-            assert config.kind == "drwkv6" and config.state_carry and config.eval_mode in (None, "recurrent")
+            assert config.kind in ("drwkv6", "drwkv7") and config.state_carry
+            assert config.eval_mode in (None, "recurrent")
         kinds.setdefault(length, set()).add((config.kind, config.context_len))
-    assert kinds == {20: {("dt", 20), ("drwkv6", 20)},
-                     100: {("dt", 20), ("dt", 100), ("drwkv6", 100), ("drwkv6", 20)},
-                     400: {("dt", 20), ("drwkv6", 400), ("drwkv6", 20)},
-                     1000: {("dt", 20), ("drwkv6", 1000), ("drwkv6", 20)}}
+    assert kinds == {20: {("dt", 20), ("drwkv6", 20), ("drwkv7", 20)},
+                     100: {("dt", 20), ("dt", 100), ("drwkv6", 100), ("drwkv6", 20), ("drwkv7", 100)},
+                     400: {("dt", 20), ("drwkv6", 400), ("drwkv6", 20), ("drwkv7", 400)},
+                     1000: {("dt", 20), ("drwkv6", 1000), ("drwkv6", 20), ("drwkv7", 1000)}}
 
 
 def test_tiny_run_reports_success(tmp_path):
