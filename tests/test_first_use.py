@@ -269,3 +269,13 @@ def test_help_texts_name_both_expert_algorithms_and_what_zero_threads_means(caps
     with pytest.raises(SystemExit):
         train_main(["--help"])
     assert "0 keeps torch's default (one per core)" in " ".join(capsys.readouterr().out.split())
+
+
+def test_experts_status_on_a_fresh_cache_shows_no_finished_run_as_paused(tmp_path):
+    from drwkv.experts import expert_runs_status
+
+    for row in expert_runs_status(str(tmp_path / "fresh-cache")):  # only committed runs can show up
+        if row["target_steps"] is not None and row["steps"] >= row["target_steps"]:
+            assert row["state"] == "done" and not row["eta_hours"], row
+        if row["state"] == "paused":  # an unfinished committed run: resumable, so it has steps left
+            assert row["target_steps"] is None or row["steps"] < row["target_steps"], row
