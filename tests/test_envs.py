@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import check_env
 
 import drwkv  # noqa: F401  (registers the ids)
 from drwkv_envs import ALL_IDS, env_id, registration
-from drwkv_envs import dclaw, model as claw, scripted, task, valves
+from drwkv_envs import dclaw, mjcf as claw, scripted, task, valves
 import mujoco  # noqa: E402  (after drwkv_envs.dclaw, which picks the headless GL backend)
 
 PI = math.pi
@@ -52,6 +52,22 @@ def test_all_twenty_ids_are_registered_with_string_entry_points():
 def test_import_drwkv_does_not_import_mujoco():
     code = "import sys, drwkv, gymnasium; assert 'drwkv/DClawTurnFixed-T0-v1' in gymnasium.registry; " \
            "assert 'mujoco' not in sys.modules, 'mujoco imported'"
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_gymnasium_plugin_entry_point_registers_the_ids():
+    # What a plugin loader does with the installed package's metadata, in a fresh process: load the
+    # `gymnasium.envs` entry point and call it inside its namespace; no mujoco is imported.
+    code = (
+        "import sys, importlib.metadata as md, gymnasium\n"
+        "from gymnasium.envs.registration import namespace\n"
+        "(ep,) = [e for e in md.entry_points(group='gymnasium.envs') if e.name == 'drwkv']\n"
+        "assert ep.value == 'drwkv_envs.registration:register_envs', ep.value\n"
+        "with namespace(ep.name):\n"
+        "    ep.load()()\n"
+        "assert sum(1 for k in gymnasium.registry if k.startswith('drwkv/DClawTurn')) == 20\n"
+        "assert 'drwkv' not in sys.modules and 'mujoco' not in sys.modules\n"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 

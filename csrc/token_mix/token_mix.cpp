@@ -43,6 +43,68 @@ void check_args(const char* op, const at::Tensor& x, const at::Tensor& prev, con
 
 int64_t grain(int64_t per_row) { return std::max<int64_t>(1, kParallelElements / std::max<int64_t>(per_row, 1)); }
 
+// Pointers of one backward call (contiguous tensors); lora and grad_lora are null without a lora.
+template <typename scalar_t>
+struct BackwardArgs {
+  const scalar_t *X, *P, *M, *L, *G;
+  scalar_t *GX, *GP, *GL, *PM;  // PM: the per-row partial sums of the mix gradient, (B, n, C)
+  int64_t B, T, C, n;
+};
+
+// The backward of batch row b (every token of it); direct, shifted and d are scratch vectors of C each.
+template <typename scalar_t>
+void backward_row(const BackwardArgs<scalar_t>& args, int64_t b, std::vector<scalar_t>& direct,
+                  std::vector<scalar_t>& shifted, std::vector<scalar_t>& d) {
+  const scalar_t *X = args.X, *P = args.P, *M = args.M, *L = args.L, *G = args.G;
+  scalar_t *GX = args.GX, *GP = args.GP, *GL = args.GL, *PM = args.PM;
+  const int64_t T = args.T, C = args.C, n = args.n, plane = args.B * T * C;
+  scalar_t* __restrict__ pm = PM + b * n * C;
+  for (int64_t t = 0; t < T; ++t) {
+    const int64_t row = (b * T + t) * C;
+    const scalar_t* __restrict__ xt = X + row;
+    const scalar_t* __restrict__ st = t > 0 ? xt - C : P + b * C;
+    scalar_t* __restrict__ a = direct.data();   // d out / d x_t, summed over the n weights
+    scalar_t* __restrict__ s = shifted.data();  // d out / d s_t
+    scalar_t* __restrict__ dd = d.data();
+    for (int64_t c = 0; c < C; ++c) {
+      dd[c] = xt[c] - st[c];
+      a[c] = 0;
+      s[c] = 0;
+    }
+    for (int64_t i = 0; i < n; ++i) {
+      const scalar_t* __restrict__ m = M + i * C;
+      const scalar_t* __restrict__ gi = G + i * plane + row;
+      scalar_t* __restrict__ pmi = pm + i * C;
+      if (L) {
+        const scalar_t* __restrict__ l = L + i * plane + row;
+        scalar_t* __restrict__ gl = GL + i * plane + row;
+        for (int64_t c = 0; c < C; ++c) {
+          const scalar_t gd = gi[c] * dd[c];
+          a[c] += gi[c] * (m[c] - l[c]);
+          s[c] += gi[c];
+          pmi[c] += gd;
+          gl[c] = -gd;
+        }
+      } else {
+        for (int64_t c = 0; c < C; ++c) {
+          a[c] += gi[c] * m[c];
+          s[c] += gi[c];
+          pmi[c] += gi[c] * dd[c];
+        }
+      }
+    }
+    // s_t is x_{t-1} (prev at t = 0): its gradient, total minus the direct part, goes one row back.
+    scalar_t* __restrict__ gxt = GX + row;
+    scalar_t* __restrict__ back = t > 0 ? gxt - C : GP + b * C;
+    for (int64_t c = 0; c < C; ++c) gxt[c] = a[c];
+    if (t > 0) {
+      for (int64_t c = 0; c < C; ++c) back[c] += s[c] - a[c];
+    } else {
+      for (int64_t c = 0; c < C; ++c) back[c] = s[c] - a[c];
+    }
+  }
+}
+
 }  // namespace
 
 at::Tensor token_mix_forward(const at::Tensor& x_, const at::Tensor& prev_, const at::Tensor& mix_,
@@ -105,56 +167,10 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> token_mix_backward(
     scalar_t* GP = grad_prev.data_ptr<scalar_t>();
     scalar_t* GL = lora.defined() ? grad_lora.data_ptr<scalar_t>() : nullptr;
     scalar_t* PM = parts.data_ptr<scalar_t>();
-    const int64_t plane = B * T * C;
+    const BackwardArgs<scalar_t> args{X, P, M, L, G, GX, GP, GL, PM, B, T, C, n};
     at::parallel_for(0, B, grain(n * T * C), [&](int64_t b0, int64_t b1) {
       std::vector<scalar_t> direct(C), shifted(C), d(C);
-      for (int64_t b = b0; b < b1; ++b) {
-        scalar_t* __restrict__ pm = PM + b * n * C;
-        for (int64_t t = 0; t < T; ++t) {
-          const int64_t row = (b * T + t) * C;
-          const scalar_t* __restrict__ xt = X + row;
-          const scalar_t* __restrict__ st = t > 0 ? xt - C : P + b * C;
-          scalar_t* __restrict__ a = direct.data();   // d out / d x_t, summed over the n weights
-          scalar_t* __restrict__ s = shifted.data();  // d out / d s_t
-          scalar_t* __restrict__ dd = d.data();
-          for (int64_t c = 0; c < C; ++c) {
-            dd[c] = xt[c] - st[c];
-            a[c] = 0;
-            s[c] = 0;
-          }
-          for (int64_t i = 0; i < n; ++i) {
-            const scalar_t* __restrict__ m = M + i * C;
-            const scalar_t* __restrict__ gi = G + i * plane + row;
-            scalar_t* __restrict__ pmi = pm + i * C;
-            if (L) {
-              const scalar_t* __restrict__ l = L + i * plane + row;
-              scalar_t* __restrict__ gl = GL + i * plane + row;
-              for (int64_t c = 0; c < C; ++c) {
-                const scalar_t gd = gi[c] * dd[c];
-                a[c] += gi[c] * (m[c] - l[c]);
-                s[c] += gi[c];
-                pmi[c] += gd;
-                gl[c] = -gd;
-              }
-            } else {
-              for (int64_t c = 0; c < C; ++c) {
-                a[c] += gi[c] * m[c];
-                s[c] += gi[c];
-                pmi[c] += gi[c] * dd[c];
-              }
-            }
-          }
-          // s_t is x_{t-1} (prev at t = 0): its gradient, total minus the direct part, goes one row back.
-          scalar_t* __restrict__ gxt = GX + row;
-          scalar_t* __restrict__ back = t > 0 ? gxt - C : GP + b * C;
-          for (int64_t c = 0; c < C; ++c) gxt[c] = a[c];
-          if (t > 0) {
-            for (int64_t c = 0; c < C; ++c) back[c] += s[c] - a[c];
-          } else {
-            for (int64_t c = 0; c < C; ++c) back[c] = s[c] - a[c];
-          }
-        }
-      }
+      for (int64_t b = b0; b < b1; ++b) backward_row(args, b, direct, shifted, d);
     });
   });
   // Sum the rows' parts in order b = 0, 1, ...: a fixed order, whatever the thread count.

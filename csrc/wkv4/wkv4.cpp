@@ -208,6 +208,52 @@ struct Grads {  // contiguous incoming gradients and outgoing gradient buffers o
   scalar_t* gu;       // (B,C) per-row partial sums of d loss / d u
 };
 
+// The lane arrays of one block's backward: the block's constants, one step's inputs and outputs, and the
+// gradients carried backwards through time (of the state after the current step; the parameter sums).
+template <typename scalar_t, int W>
+struct BlockAdjoint {
+  alignas(64) scalar_t lw[W], u[W], kt[W], vt[W], gyt[W], gkt[W], gvt[W], d[2 * W];
+  alignas(64) scalar_t gaa[W], gbb[W], gpp[W], glw[W], gu[W];
+};
+
+// One step of the adjoint over the block's W lanes, from the step's replay record: the state (aa, bb, pp)
+// before the step, then exp(-|d|) of the output shift and of the state shift.
+template <int W, typename scalar_t>
+inline void adjoint_step(const scalar_t* record, BlockAdjoint<scalar_t, W>& a) {
+  const scalar_t* aa = record;
+  const scalar_t* bb = aa + W;
+  const scalar_t* pp = aa + 2 * W;
+  const scalar_t* ex = aa + 3 * W;
+  for (int i = 0; i < W; ++i) {
+    a.d[i] = pp[i] - (a.u[i] + a.kt[i]);
+    a.d[W + i] = pp[i] + a.lw[i] - a.kt[i];
+  }
+  for (int i = 0; i < W; ++i) {
+    // Output y = (e1 aa + e2 v) / (e1 bb + e2).
+    const bool out_k = a.d[i] < 0;
+    const scalar_t e1 = out_k ? ex[i] : scalar_t(1), e2 = out_k ? scalar_t(1) : ex[i];
+    const scalar_t inv_den = scalar_t(1) / (e1 * bb[i] + e2);
+    const scalar_t y = (e1 * aa[i] + e2 * a.vt[i]) * inv_den;
+    const scalar_t gn = a.gyt[i] * inv_den;     // d loss / d numerator
+    const scalar_t guk = gn * e2 * (a.vt[i] - y);  // d loss / d (u + k) through y
+    // State update aa' = f1 aa + f2 v, bb' = f1 bb + f2, pp' = max(pp + lw, k).
+    const bool state_k = a.d[W + i] < 0;
+    const scalar_t f1 = state_k ? ex[W + i] : scalar_t(1), f2 = state_k ? scalar_t(1) : ex[W + i];
+    const scalar_t via_f1 = (a.gaa[i] * aa[i] + a.gbb[i] * bb[i]) * f1;  // d loss / d (pp + lw) through f1
+    const scalar_t via_f2 = (a.gaa[i] * a.vt[i] + a.gbb[i]) * f2;          // d loss / d k through f2
+    // The shift q = pp' takes gpp' minus what f1 and f2 (both exp(. - q)) give back; it goes to the max.
+    const scalar_t g_pplw = state_k ? via_f1 : a.gpp[i] - via_f2;
+    const scalar_t g_k_state = state_k ? a.gpp[i] - via_f1 : via_f2;
+    a.gkt[i] = guk + g_k_state;
+    a.gvt[i] = gn * e2 + a.gaa[i] * f2;
+    a.gaa[i] = gn * e1 + a.gaa[i] * f1;
+    a.gbb[i] = a.gbb[i] * f1 - gn * y * e1;
+    a.gpp[i] = g_pplw - guk;  // y's shift-invariance: d y / d pp = -d y / d (u + k)
+    a.glw[i] += g_pplw;
+    a.gu[i] += guk;
+  }
+}
+
 // The exact adjoint of scan_block's recurrence for block (b, c0), walking time backwards over the
 // replayed states. Why the output's max-shift contributes no gradient: y is invariant to the shift q
 // (d y / d q = 0), so only the state update's shift choice routes gradient (to pp + lw or to k).
@@ -224,14 +270,13 @@ void backward_block(const Inputs<scalar_t>& in, const Grads<scalar_t>& g, int64_
                                   static_cast<const scalar_t*>(nullptr));
   }
 
-  alignas(64) scalar_t lw[W], u[W], kt[W], vt[W], gyt[W], gkt[W], gvt[W], d[2 * W];
-  alignas(64) scalar_t gaa[W], gbb[W], gpp[W], glw[W], gu[W];
-  load_constants<W>(in, c0, n, lw, u);
+  BlockAdjoint<scalar_t, W> a;
+  load_constants<W>(in, c0, n, a.lw, a.u);
   const scalar_t* gs = g.gstate + b * 3 * C + c0;
-  load<W>(gaa, gs, n, scalar_t(0));
-  load<W>(gbb, gs + C, n, scalar_t(0));
-  load<W>(gpp, gs + 2 * C, n, scalar_t(0));
-  for (int i = 0; i < W; ++i) glw[i] = gu[i] = 0;
+  load<W>(a.gaa, gs, n, scalar_t(0));
+  load<W>(a.gbb, gs + C, n, scalar_t(0));
+  load<W>(a.gpp, gs + 2 * C, n, scalar_t(0));
+  for (int i = 0; i < W; ++i) a.glw[i] = a.gu[i] = 0;
 
   for (int64_t segment = segments - 1; segment >= 0; --segment) {
     const int64_t t_begin = segment * kSegment, t_end = std::min(T, t_begin + kSegment);
@@ -250,51 +295,20 @@ void backward_block(const Inputs<scalar_t>& in, const Grads<scalar_t>& g, int64_
         prefetch_row<W>(in.v + offset - kPrefetchSteps * C);
         prefetch_row<W>(g.gy + offset - kPrefetchSteps * C);
       }
-      load<W>(kt, in.k + offset, n, scalar_t(0));
-      load<W>(vt, in.v + offset, n, scalar_t(0));
-      load<W>(gyt, g.gy + offset, n, scalar_t(0));
-      const scalar_t* aa = scratch.history.data() + (t - t_begin) * kHistoryRows * W;
-      const scalar_t* bb = aa + W;
-      const scalar_t* pp = aa + 2 * W;
-      const scalar_t* ex = aa + 3 * W;  // exp(-|d|) of the output shift, then of the state shift
-      for (int i = 0; i < W; ++i) {
-        d[i] = pp[i] - (u[i] + kt[i]);
-        d[W + i] = pp[i] + lw[i] - kt[i];
-      }
-      for (int i = 0; i < W; ++i) {
-        // Output y = (e1 aa + e2 v) / (e1 bb + e2).
-        const bool out_k = d[i] < 0;
-        const scalar_t e1 = out_k ? ex[i] : scalar_t(1), e2 = out_k ? scalar_t(1) : ex[i];
-        const scalar_t inv_den = scalar_t(1) / (e1 * bb[i] + e2);
-        const scalar_t y = (e1 * aa[i] + e2 * vt[i]) * inv_den;
-        const scalar_t gn = gyt[i] * inv_den;     // d loss / d numerator
-        const scalar_t guk = gn * e2 * (vt[i] - y);  // d loss / d (u + k) through y
-        // State update aa' = f1 aa + f2 v, bb' = f1 bb + f2, pp' = max(pp + lw, k).
-        const bool state_k = d[W + i] < 0;
-        const scalar_t f1 = state_k ? ex[W + i] : scalar_t(1), f2 = state_k ? scalar_t(1) : ex[W + i];
-        const scalar_t via_f1 = (gaa[i] * aa[i] + gbb[i] * bb[i]) * f1;  // d loss / d (pp + lw) through f1
-        const scalar_t via_f2 = (gaa[i] * vt[i] + gbb[i]) * f2;          // d loss / d k through f2
-        // The shift q = pp' takes gpp' minus what f1 and f2 (both exp(. - q)) give back; it goes to the max.
-        const scalar_t g_pplw = state_k ? via_f1 : gpp[i] - via_f2;
-        const scalar_t g_k_state = state_k ? gpp[i] - via_f1 : via_f2;
-        gkt[i] = guk + g_k_state;
-        gvt[i] = gn * e2 + gaa[i] * f2;
-        gaa[i] = gn * e1 + gaa[i] * f1;
-        gbb[i] = gbb[i] * f1 - gn * y * e1;
-        gpp[i] = g_pplw - guk;  // y's shift-invariance: d y / d pp = -d y / d (u + k)
-        glw[i] += g_pplw;
-        gu[i] += guk;
-      }
-      store<W>(g.gk + offset, gkt, n);
-      store<W>(g.gv + offset, gvt, n);
+      load<W>(a.kt, in.k + offset, n, scalar_t(0));
+      load<W>(a.vt, in.v + offset, n, scalar_t(0));
+      load<W>(a.gyt, g.gy + offset, n, scalar_t(0));
+      adjoint_step<W>(scratch.history.data() + (t - t_begin) * kHistoryRows * W, a);
+      store<W>(g.gk + offset, a.gkt, n);
+      store<W>(g.gv + offset, a.gvt, n);
     }
   }
   scalar_t* gs0 = g.gstate0 + b * 3 * C + c0;
-  store<W>(gs0, gaa, n);
-  store<W>(gs0 + C, gbb, n);
-  store<W>(gs0 + 2 * C, gpp, n);
-  store<W>(g.glw + b * C + c0, glw, n);
-  store<W>(g.gu + b * C + c0, gu, n);
+  store<W>(gs0, a.gaa, n);
+  store<W>(gs0 + C, a.gbb, n);
+  store<W>(gs0 + 2 * C, a.gpp, n);
+  store<W>(g.glw + b * C + c0, a.glw, n);
+  store<W>(g.gu + b * C + c0, a.gu, n);
 }
 
 void check_inputs(const char* op, const at::Tensor& k, const at::Tensor& v, const at::Tensor& w,

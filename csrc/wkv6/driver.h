@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "common/aligned_buffer.h"
+#include "wkv6/backward.h"
 #include "wkv6/kernel.h"
 
 namespace drwkv {
