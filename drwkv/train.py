@@ -124,6 +124,81 @@ def startup_notes(out: Path, run_: Run) -> str:
     return "\n".join(note for note in notes if note)
 
 
+EVAL_FIELDS = ["step", "target_return", "return_mean", "return_std", "normalized_score", "normalized_std",
+               "success_rate", "episodes"]
+
+
+class RunLogs:
+    """A run's logs: metrics.csv, eval.csv, eval_other_modes.csv (when other modes are evaluated) and the
+    TensorBoard events; on resume, rows past the checkpoint's update are dropped (they will be redone)."""
+
+    def __init__(self, out: Path, config: TrainConfig, resume_step: int | None, other_modes: list[str]):
+        self.train = CsvLog(out / "metrics.csv", ["step", "loss", "lr", "elapsed_s"], resume_step)
+        self.eval = CsvLog(out / "eval.csv", EVAL_FIELDS, resume_step)
+        self.other = (CsvLog(out / "eval_other_modes.csv", ["eval_mode", *EVAL_FIELDS], resume_step)
+                      if other_modes else None)
+        self.writer = None
+        if config.tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(out / "tensorboard"), purge_step=resume_step)
+
+    def log_update(self, step: int, loss: float, lr: float, elapsed_s: float) -> None:
+        self.train.append({"step": step, "loss": loss, "lr": lr, "elapsed_s": round(elapsed_s, 3)})
+        if self.writer:
+            self.writer.add_scalar("train/loss", loss, step)
+            self.writer.add_scalar("train/lr", lr, step)
+
+    def log_evaluation(self, row: dict) -> None:
+        self.eval.append(row)
+        tqdm.write(eval_line(row), file=sys.stderr)
+        if self.writer:
+            for key in ("return_mean", "normalized_score", "success_rate"):
+                if row[key] is not None:
+                    self.writer.add_scalar(f"eval/{key}/target_{row['target_return']:g}", row[key], row["step"])
+
+    def close(self) -> None:
+        if self.writer:
+            self.writer.close()  # flushed either way: an interrupted run keeps its curves
+
+
+def write_run_files(out: Path, config: TrainConfig, run_: Run) -> None:
+    """config.json (the run's settings) and policy.json (what Policy.load needs beside model.pt)."""
+    dataset = run_.dataset
+    write_json(out / "config.json", config.to_dict())
+    write_json(out / "policy.json", {"normalizer": run_.normalizer.to_dict(), "reward_scale": config.reward_scale,
+                                     "target_returns": list(run_.target_returns), "env_id": dataset.metadata.env_id,
+                                     "eval_mode": config.eval_mode, "dataset": dataset.summary()})
+
+
+def run_summary(out: Path, config: TrainConfig, run_: Run, final: list[dict], per_mode: dict[str, list[dict]],
+                policy_time: list[float], wall_s: float) -> dict:
+    """summary.json: the headline evaluation (the first target, in eval_mode), the others, and the costs."""
+    dataset, primary = run_.dataset, final[0]
+    return {
+        "kind": config.kind,
+        "dataset": dataset.metadata.name,
+        "env_id": dataset.metadata.env_id,
+        "seed": config.seed,
+        "updates": run_.trainer.state.step,
+        "target_return": primary["target_return"],
+        "eval_episodes": config.eval_episodes,
+        "eval_return_mean": primary["return_mean"],
+        "eval_return_std": primary["return_std"],
+        "normalized_score": finite_or_none(primary["normalized_score"]),
+        "normalized_score_std": finite_or_none(primary["normalized_std"]),
+        "success_rate": primary["success_rate"],
+        "eval_mode": resolve_eval_mode(config.kind, config.eval_mode),
+        # per batched evaluation step (every running episode acts once), this session's evaluations
+        "policy_ms_per_step": round(1000 * policy_time[0] / max(policy_time[1], 1), 4),
+        "per_target": final,
+        "per_mode": per_mode,  # other_eval_modes: the same evaluation in each further mode
+        "train_time_s": round(run_.trainer.state.elapsed_s, 2),
+        "wall_time_s": round(wall_s, 2),  # all sessions of the run
+        "run_dir": str(out),
+    }
+
+
 def train_in(out: Path, config: TrainConfig) -> dict:
     """Trains (or resumes) the run in ``out``, whose lock the caller holds."""
     check_batch_memory(config)
@@ -139,29 +214,10 @@ def train_in(out: Path, config: TrainConfig) -> dict:
         earlier_wall_s = float(trainer.load_checkpoint(checkpoint).get("wall_s", 0.0))
         resume_step = trainer.state.step
         print(f"resuming {out} from update {resume_step}", file=sys.stderr)
-    write_json(out / "config.json", config.to_dict())
-    write_json(out / "policy.json", {"normalizer": run_.normalizer.to_dict(), "reward_scale": config.reward_scale,
-                                     "target_returns": list(run_.target_returns), "env_id": dataset.metadata.env_id,
-                                     "eval_mode": config.eval_mode, "dataset": dataset.summary()})
-    train_log = CsvLog(out / "metrics.csv", ["step", "loss", "lr", "elapsed_s"], resume_step)
-    eval_fields = ["step", "target_return", "return_mean", "return_std", "normalized_score", "normalized_std",
-                   "success_rate", "episodes"]
-    eval_log = CsvLog(out / "eval.csv", eval_fields, resume_step)
+    write_run_files(out, config, run_)
     other_modes = [m for m in config.other_eval_modes if m != resolve_eval_mode(config.kind, config.eval_mode)]
-    other_log = CsvLog(out / "eval_other_modes.csv", ["eval_mode", *eval_fields], resume_step) if other_modes else None
+    logs = RunLogs(out, config, resume_step, other_modes)
     per_mode: dict[str, list[dict]] = {}
-    writer = None
-    if config.tensorboard:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(out / "tensorboard"), purge_step=resume_step)
-
-    def log(step: int, loss: float, lr: float) -> None:
-        train_log.append({"step": step, "loss": loss, "lr": lr, "elapsed_s": round(trainer.state.elapsed_s, 3)})
-        if writer:
-            writer.add_scalar("train/loss", loss, step)
-            writer.add_scalar("train/lr", lr, step)
-
     policy_time = [0.0, 0]  # seconds in the policy and batched steps, over this session's evaluations
 
     def evaluate_in(mode: str | None, target: float) -> EvalResult:
@@ -175,28 +231,18 @@ def train_in(out: Path, config: TrainConfig) -> dict:
             per_mode[mode] = [{"eval_mode": mode, **_eval_row(step, evaluate_in(mode, target), dataset)}
                               for target in run_.target_returns]
             for row in per_mode[mode]:
-                other_log.append(row)
+                logs.other.append(row)
         rows = []
         for target in run_.target_returns:
             result = evaluate_in(config.eval_mode, target)
-            row = _eval_row(step, result, dataset)
             policy_time[0] += result.policy_seconds
             policy_time[1] += result.policy_calls
-            eval_log.append(row)
-            rows.append(row)
-            tqdm.write(eval_line(row), file=sys.stderr)
-            if writer:
-                for key in ("return_mean", "normalized_score", "success_rate"):
-                    if row[key] is not None:
-                        writer.add_scalar(f"eval/{key}/target_{target:g}", row[key], step)
-        plot_training_curves(train_log, eval_log, out / "curves.png", f"{config.kind} on {dataset.metadata.name}")
+            rows.append(_eval_row(step, result, dataset))
+            logs.log_evaluation(rows[-1])
+        plot_training_curves(logs.train, logs.eval, out / "curves.png", f"{config.kind} on {dataset.metadata.name}")
         return rows
 
     start = time.perf_counter()
-
-    def save(step: int) -> None:
-        trainer.save_checkpoint(checkpoint, extra={"wall_s": earlier_wall_s + time.perf_counter() - start})
-
     clock = UpdateClock(trainer.state.step, config.updates)
 
     def maybe_evaluate(step: int) -> None:
@@ -206,37 +252,18 @@ def train_in(out: Path, config: TrainConfig) -> dict:
             evaluate_all(step)
 
     try:
-        trainer.train(config.updates, log_every=config.log_every, on_log=log, every=1, on_every=maybe_evaluate,
-                      checkpoint_every=config.checkpoint_every, on_checkpoint=save, progress=config.progress,
+        trainer.train(config.updates, log_every=config.log_every, every=1, on_every=maybe_evaluate,
+                      on_log=lambda step, loss, lr: logs.log_update(step, loss, lr, trainer.state.elapsed_s),
+                      checkpoint_every=config.checkpoint_every, progress=config.progress,
+                      on_checkpoint=lambda step: trainer.save_checkpoint(
+                          checkpoint, extra={"wall_s": earlier_wall_s + time.perf_counter() - start}),
                       description=f"{config.kind} on {dataset.metadata.name}")
         final = evaluate_all(trainer.state.step)
     finally:
-        if writer:
-            writer.close()  # flushed either way: an interrupted run keeps its curves
+        logs.close()
     trainer.model.save(out / "model.pt")
-    primary = final[0]
-    summary = {
-        "kind": config.kind,
-        "dataset": dataset.metadata.name,
-        "env_id": dataset.metadata.env_id,
-        "seed": config.seed,
-        "updates": trainer.state.step,
-        "target_return": primary["target_return"],
-        "eval_episodes": config.eval_episodes,
-        "eval_return_mean": primary["return_mean"],
-        "eval_return_std": primary["return_std"],
-        "normalized_score": finite_or_none(primary["normalized_score"]),
-        "normalized_score_std": finite_or_none(primary["normalized_std"]),
-        "success_rate": primary["success_rate"],
-        "eval_mode": resolve_eval_mode(config.kind, config.eval_mode),
-        # per batched evaluation step (every running episode acts once), this session's evaluations
-        "policy_ms_per_step": round(1000 * policy_time[0] / max(policy_time[1], 1), 4),
-        "per_target": final,
-        "per_mode": per_mode,  # other_eval_modes: the same evaluation in each further mode
-        "train_time_s": round(trainer.state.elapsed_s, 2),
-        "wall_time_s": round(earlier_wall_s + time.perf_counter() - start, 2),  # all sessions of the run
-        "run_dir": str(out),
-    }
+    summary = run_summary(out, config, run_, final, per_mode, policy_time,
+                          earlier_wall_s + time.perf_counter() - start)
     write_json(out / "summary.json", summary)
     return summary
 
