@@ -349,3 +349,14 @@ def test_each_kind_is_compared_with_dt_by_a_bootstrap_interval_over_seeds():
     table = comparison_rows(rows, ["dataset", "kind", "seed"], "normalized_score")
     assert [(r["dataset"], r["kind"], r["n"], r["difference"]) for r in table] == [
         ("hopper", "drwkv6", 3, pytest.approx(10.0)), ("walker", "drwkv6", 3, pytest.approx(10.0))]
+
+
+def test_a_lifelong_trial_refuses_a_folder_another_process_is_training(tmp_path):
+    from drwkv.lifelong import LifelongConfig
+    from drwkv.run_lock import RunFolderInUse, run_lock
+
+    out = tmp_path / "trial"
+    config = LifelongConfig(tasks=(0,), out=str(out), progress=False)
+    with run_lock(out, "the other run", "-"):
+        with pytest.raises(RunFolderInUse, match="already being trained"):
+            get_command("lifelong").run(config)

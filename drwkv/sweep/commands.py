@@ -69,8 +69,11 @@ def _train_metrics(run_dir: Path) -> dict[str, Any]:
 # --- drwkv.lifelong ---------------------------------------------------------------------------------
 def _run_lifelong(config) -> None:
     from drwkv.lifelong import LifelongRun
+    from drwkv.run_lock import run_lock
 
-    LifelongRun(config).run()
+    out = config.output_dir()  # locked as drwkv.train's run() locks a train trial's folder
+    with run_lock(out, f"run directory {out}", "stop the other run or sweep, or choose another --out"):
+        LifelongRun(config).run()
 
 
 def _lifelong_results(run_dir: Path) -> dict | None:
