@@ -8,12 +8,10 @@ cache folder is ``cache`` > ``$DRWKV_CACHE`` > ``~/.cache/drwkv`` (``drwkv.datas
 from __future__ import annotations
 
 import hashlib
-import time
 from pathlib import Path
 
 from drwkv.datasets.builders import build_dclaw, build_locomotion, load_policy, medium_replay_snapshots
-from drwkv.datasets.cache import cache_dir
-from drwkv.datasets.d4rl import read_d4rl, write_d4rl
+from drwkv.datasets.cache import cache_dir, cached_build
 from drwkv.datasets.trajectories import TrajectoryDataset
 
 # Part of every cached file name: bump a kind's version when its builder's output (arrays or metadata)
@@ -27,20 +25,6 @@ D4RL_LOCOMOTION_STEPS = {"medium": 1_000_000, "medium-expert": 2_000_000}
 D4RL_MEDIUM_REPLAY_STEPS = {"hopper": 402_000, "halfcheetah": 202_000, "walker2d": 302_000}
 
 
-def _cached(path: Path, build, force: bool, progress: bool) -> TrajectoryDataset:
-    if path.is_file() and not force:
-        return read_d4rl(path)
-    started = time.perf_counter()
-    dataset = build()
-    seconds = time.perf_counter() - started
-    dataset = dataset.with_metadata(extra={**dataset.metadata.extra, "build_seconds": round(seconds, 2)})
-    write_d4rl(dataset, path)
-    if progress:
-        print(f"built {dataset.metadata.name}: {dataset.num_transitions} transitions, "
-              f"{dataset.num_episodes} episodes in {seconds:.1f} s -> {path}", flush=True)
-    return dataset
-
-
 def dclaw_dataset_path(valve: int, episodes: int, seed: int, cache: Path, policy_dir: Path | None = None) -> Path:
     fingerprint = load_policy(f"dclaw-T{valve}", policy_dir, f"the dclaw-T{valve}-expert dataset").fingerprint
     name = f"dclaw-T{valve}-expert-{episodes}ep-seed{seed}-{fingerprint[:12]}-b{BUILD_VERSIONS['dclaw']}.hdf5"
@@ -52,7 +36,7 @@ def dclaw_dataset(valve: int, episodes: int = DEFAULT_DCLAW_EPISODES, seed: int 
                   progress: bool = False, batch: int = 16) -> TrajectoryDataset:
     """The ``dclaw-T{valve}-expert`` dataset: loaded from the cache, or built from the committed expert."""
     path = dclaw_dataset_path(valve, episodes, seed, cache_dir(cache), policy_dir)
-    return _cached(path, lambda: build_dclaw(valve, episodes, seed, policy_dir, batch=batch, progress=progress),
+    return cached_build(path, lambda: build_dclaw(valve, episodes, seed, policy_dir, batch=batch, progress=progress),
                    force, progress)
 
 
@@ -80,5 +64,5 @@ def locomotion_dataset(env: str, level: str, steps: int | None = None, seed: int
                                          for n in names).encode()).hexdigest()[:12]
     name = f"{env}-{level}-{steps}steps-seed{seed}-{fingerprint}-b{BUILD_VERSIONS[level]}.hdf5"
     path = cache_dir(cache) / "datasets" / name
-    return _cached(path, lambda: build_locomotion(env, level, steps, seed, policy_dir, batch=batch,
+    return cached_build(path, lambda: build_locomotion(env, level, steps, seed, policy_dir, batch=batch,
                                                   progress=progress), force, progress)

@@ -22,8 +22,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from drwkv.datasets.cache import cache_dir
-from drwkv.datasets.d4rl import read_d4rl, write_d4rl
+from drwkv.datasets.cache import cache_dir, cached_build
 from drwkv.datasets.rollouts import SEED_BLOCK, reported_success
 from drwkv.datasets.trajectories import DatasetMetadata, TrajectoryDataset
 
@@ -116,14 +115,4 @@ def tmaze_dataset(length: int, episodes: int = DEFAULT_EPISODES, seed: int = 0, 
     from drwkv_envs.tmaze import check_length
 
     path = tmaze_dataset_path(check_length(length), episodes, seed, cache_dir(cache))
-    if path.is_file() and not force:
-        return read_d4rl(path)
-    started = time.perf_counter()
-    dataset = build_tmaze(length, episodes, seed)
-    seconds = time.perf_counter() - started
-    dataset = dataset.with_metadata(extra={**dataset.metadata.extra, "build_seconds": round(seconds, 2)})
-    write_d4rl(dataset, path)
-    if progress:
-        print(f"built {dataset.metadata.name}: {dataset.num_transitions} transitions, "
-              f"{dataset.num_episodes} episodes in {seconds:.1f} s -> {path}", flush=True)
-    return dataset
+    return cached_build(path, lambda: build_tmaze(length, episodes, seed), force, progress)
