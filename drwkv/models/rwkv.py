@@ -115,6 +115,17 @@ def wkv_function(version: int, impl: str):
 # ----------------------------------------------------------------------------------------------------
 # Channel mix (v4, v5 and v6 compute the same function; v4 uses hidden 4C, v5/v6 3.5C)
 # ----------------------------------------------------------------------------------------------------
+def channel_mix_inputs(x, prev, mix, outputs: slice | None = None):
+    """The token-shift mixes of a channel mix at every position, or only at ``outputs``: the channel mix is
+    token-local, so a position needs nothing but its own input and the one before it."""
+    C = x.shape[-1]
+    if outputs is None:
+        return token_mix(x, prev, mix)
+    x_out, before = x[:, outputs], token_shift(x, prev)[:, outputs]
+    # Each wanted position as a one-token sequence whose "previous token" is its real predecessor.
+    return token_mix(x_out.reshape(-1, 1, C), before.reshape(-1, C), mix)
+
+
 class ChannelMix(nn.Module):
     def __init__(self, embed_dim: int, hidden: int, layer: int, n_layers: int, cubed: bool = False):
         """``cubed``: RWKV-LM x060 (v6) ramps the mixes with ratio_1_to_almost0 cubed as the exponent,
@@ -128,16 +139,9 @@ class ChannelMix(nn.Module):
         self.receptance = nn.Linear(embed_dim, embed_dim, bias=False)
 
     def forward(self, x, prev, outputs: slice | None = None):
-        """Outputs at every position, or only at ``outputs``: the channel mix is token-local, so a
-        position needs nothing but its own input and the one before it."""
+        """Outputs at every position, or only at ``outputs`` (see ``channel_mix_inputs``)."""
         B, T, C = x.shape
-        if outputs is None:
-            mixed = token_mix(x, prev, self.mix)
-        else:
-            x_out, before = x[:, outputs], token_shift(x, prev)[:, outputs]
-            # Each wanted position as a one-token sequence whose "previous token" is its real predecessor.
-            mixed = token_mix(x_out.reshape(-1, 1, C), before.reshape(-1, C), self.mix)
-        xk, xr = mixed.view(2, -1, C).unbind(0)
+        xk, xr = channel_mix_inputs(x, prev, self.mix, outputs).view(2, -1, C).unbind(0)
         out = torch.sigmoid(self.receptance(xr)) * self.value(ReluSquare.apply(self.key(xk)))
         return out.view(B, -1, C), x[:, -1]
 

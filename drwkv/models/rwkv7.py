@@ -43,8 +43,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from drwkv.models.dropout import Dropout
-from drwkv.models.rwkv import ReluSquare, RWKVBackbone, StackedLinear, init_layer_index, layer_ratios, wkv_function
-from drwkv.ops.token_mix import token_mix, token_shift
+from drwkv.models.rwkv import (ReluSquare, RWKVBackbone, StackedLinear, channel_mix_inputs, init_layer_index,
+                               layer_ratios, wkv_function)
+from drwkv.ops.token_mix import token_mix
 
 
 def lora_rank(factor: float) -> int:
@@ -147,11 +148,7 @@ class ChannelMix7(nn.Module):
     def forward(self, x, prev, outputs: slice | None = None):
         """Outputs at every position, or only at ``outputs`` (the mix is token-local)."""
         B, T, C = x.shape
-        if outputs is None:
-            mixed = token_mix(x, prev, self.mix)
-        else:
-            x_out, before = x[:, outputs], token_shift(x, prev)[:, outputs]
-            mixed = token_mix(x_out.reshape(-1, 1, C), before.reshape(-1, C), self.mix)
+        mixed = channel_mix_inputs(x, prev, self.mix, outputs)
         out = self.value(ReluSquare.apply(self.key(mixed.view(-1, C))))
         return out.view(B, -1, C), x[:, -1]
 
