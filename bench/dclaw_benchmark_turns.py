@@ -22,7 +22,7 @@ Two changes are needed to load and run it under current mujoco, and both are rec
 Measured: for every valve, the valve's turn (rad) after one and after two cycles of
 ``drwkv_envs.scripted.gait_action`` (8 steps per cycle), from the Fixed start (angle 0) and from a ring of
 start angles. The result is the committed fixture ``tests/fixtures/dclaw_benchmark_turns.json``, which
-``tests/test_dclaw_benchmark.py`` checks our v1 against (no network, no benchmark files).
+``tests/envs/test_dclaw_benchmark.py`` checks our v1 against (no network, no benchmark files).
 
     python bench/dclaw_benchmark_turns.py --benchmark-dir <checkout of RL_LL_DClaw_Benchmark> \\
         --commit <its commit> --out tests/fixtures/dclaw_benchmark_turns.json

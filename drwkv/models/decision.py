@@ -11,7 +11,7 @@ Two ways to run the same weights:
       state = model.push_action(state, actions)              # feeds a_t
 
   For Decision-RWKV the state has a fixed size; for DT it is a key/value cache (or a token window).
-  Stepping through an episode gives the actions of the parallel forward over it (tests/test_models.py).
+  Stepping through an episode gives the actions of the parallel forward over it (tests/models/test_models.py).
   Decision-RWKV steps run as one fused C++ op per action (``drwkv.ops.rwkv_step``) wherever it applies (CPU,
   float32/float64, no active dropout); ``step(..., fused=False)`` runs the Python reference path.
   States are updated in place: always continue with the state a call returns.

@@ -7,7 +7,7 @@ import torch
 
 from drwkv.models import load_model, make_model
 from drwkv.models.rwkv7 import x070_channel_profiles
-from tests.test_models import ACT_DIM, STATE_DIM, episode, small_model, step_through
+from modelgen import ACT_DIM, STATE_DIM, episode, small_model, step_through
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

@@ -13,44 +13,9 @@ import pytest
 import torch
 
 from drwkv.models import KINDS, load_model, make_model
-
-STATE_DIM, ACT_DIM = 5, 3
-SMALL = dict(embed_dim=32, n_layers=2, n_heads=2, head_size=16, mix_lora_rank=8, decay_lora_rank=8,
-             context_len=4, max_ep_len=64, dropout=0.0)
-RWKV_KINDS = [k for k in KINDS if k != "dt"]
-
+from modelgen import ACT_DIM, RWKV_KINDS, SMALL, STATE_DIM, episode, small_model, step_through
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-
-
-def small_model(kind, seed=0, dtype=torch.float64, perturb=True, **overrides):
-    torch.manual_seed(seed)
-    model = make_model(kind, STATE_DIM, ACT_DIM, **{**SMALL, **overrides}).to(dtype).eval()
-    if perturb:
-        with torch.no_grad():
-            for p in model.parameters():
-                p.add_(0.05 * torch.randn_like(p))
-    return model
-
-
-def episode(batch, steps, seed=1, dtype=torch.float64, start=(0, 5)):
-    """Random inputs; episodes of the batch start at different timesteps (positions are absolute)."""
-    g = torch.Generator().manual_seed(seed)
-    states = torch.randn(batch, steps, STATE_DIM, generator=g, dtype=dtype)
-    actions = torch.rand(batch, steps, ACT_DIM, generator=g, dtype=dtype) * 2 - 1
-    rtg = torch.randn(batch, steps, generator=g, dtype=dtype)
-    timesteps = torch.arange(steps).repeat(batch, 1) + torch.tensor(start[:batch]).unsqueeze(1)
-    return states, actions, rtg, timesteps
-
-
-def step_through(model, states, actions, rtg, timesteps, **initial):
-    state = model.initial_state(states.shape[0], **initial)
-    predicted = []
-    for t in range(states.shape[1]):
-        a, state = model.step(state, rtg[:, t], states[:, t], timesteps[:, t])
-        predicted.append(a)
-        state = model.push_action(state, actions[:, t])
-    return torch.stack(predicted, dim=1), state
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -158,7 +123,7 @@ def test_backbone_outputs_at_chosen_positions_equal_the_full_forward_there(kind)
             torch.testing.assert_close(a, b)
 
 
-# drwkv7 starts every block as the identity (x070's zero output maps): tests/test_wkv7_model.py checks
+# drwkv7 starts every block as the identity (x070's zero output maps): tests/models/test_wkv7_model.py checks
 # that its gradients reach every parameter after a few optimiser steps.
 @pytest.mark.parametrize("kind", [k for k in KINDS if k != "drwkv7"])
 def test_gradients_reach_every_parameter(kind):
@@ -231,7 +196,7 @@ def test_load_rejects_other_files(tmp_path):
         load_model(tmp_path / "other.pt")
 
 
-# drwkv7's x070 initialisation: tests/test_wkv7_model.py::test_x070_initialisation_values.
+# drwkv7's x070 initialisation: tests/models/test_wkv7_model.py::test_x070_initialisation_values.
 @pytest.mark.parametrize("kind", [k for k in RWKV_KINDS if k != "drwkv7"])
 def test_rwkv_initialisation_depends_on_the_layer_index(kind):
     model = make_model(kind, STATE_DIM, ACT_DIM, n_layers=3)

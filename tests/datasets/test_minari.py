@@ -16,7 +16,7 @@ from drwkv.datasets import DatasetError, read_minari
 minari = pytest.importorskip("minari", reason="minari[create,hdf5] is in requirements-test.txt")
 from minari.data_collector import EpisodeBuffer  # noqa: E402
 
-AUTHORSHIP = dict(author="drwkv tests", author_email="tests@example.org", code_permalink="tests/test_minari.py",
+AUTHORSHIP = dict(author="drwkv tests", author_email="tests@example.org", code_permalink="tests/datasets/test_minari.py",
                   algorithm_name="uniform random", description="a test dataset")
 
 

@@ -510,7 +510,7 @@ def _min_finger_valve_distance(env) -> float:
 
 def test_scripted_motion_turns_every_valve_without_passing_through(fixed_envs):
     # From -30 degrees: at 0 the benchmark's T3/T5/T8 barely turn under this gait (and at +30 its T6),
-    # and so do ours (tests/test_dclaw_benchmark.py compares the turns).
+    # and so do ours (tests/envs/test_dclaw_benchmark.py compares the turns).
     for env in fixed_envs:
         env.reset(options={"start_angle": -PI / 6})
         deepest = 0.0
@@ -564,7 +564,7 @@ def test_scripted_turner_bench_counts_the_env_success():
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "bench" / "scripted_turner.py"
+    path = Path(__file__).resolve().parents[2] / "bench" / "scripted_turner.py"
     spec = importlib.util.spec_from_file_location("scripted_turner_bench", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)

@@ -250,7 +250,7 @@ def test_no_progress_silences_the_dataset_build_too(dataset_file, tmp_path, monk
 # --- runs and sweeps saved by older code resume on this code -----------------------------------------
 # tests/fixtures/saved_runs/<commit>/ holds tiny runs as that commit wrote them (make_saved_runs.py): the
 # commit a grid was started from (3979c6c) and the last before the configs were composed from parts.
-SAVED = Path(__file__).resolve().parent / "fixtures" / "saved_runs"
+SAVED = Path(__file__).resolve().parents[1] / "fixtures" / "saved_runs"
 SAVED_COMMITS = ("3979c6c", "ae751c5")
 
 

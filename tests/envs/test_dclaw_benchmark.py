@@ -24,7 +24,7 @@ import pytest
 from drwkv_envs.dclaw import DClawTurnEnv
 from drwkv_envs.scripted import GAIT, gait_action
 
-FIXTURE = json.loads((Path(__file__).parent / "fixtures" / "dclaw_benchmark_turns.json").read_text())
+FIXTURE = json.loads((Path(__file__).resolve().parents[1] / "fixtures" / "dclaw_benchmark_turns.json").read_text())
 RING_TOLERANCE = 0.15  # rad
 FIXED_TOLERANCE = 0.1  # rad
 # Valve: (least, most) of benchmark minus ours from the Fixed start after one cycle, as measured.

@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from drwkv.ops import reference
 from drwkv.models import load_model, make_model
 
-PINNED = Path(__file__).resolve().parent / "fixtures" / "rwkv_pinned.pt"
+PINNED = Path(__file__).resolve().parents[1] / "fixtures" / "rwkv_pinned.pt"
 KINDS = ("drwkv4", "drwkv5", "drwkv6")
 
 pytestmark = pytest.mark.usefixtures("one_thread")

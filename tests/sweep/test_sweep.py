@@ -115,7 +115,7 @@ def test_spec_files_and_recipes(dataset_file, tmp_path, capsys):
 
 
 def _command_of(recipe: str):
-    return get_command(json.loads((Path(__file__).parents[1] / "drwkv" / "configs" / f"{recipe}.json")
+    return get_command(json.loads((Path(__file__).resolve().parents[2] / "drwkv" / "configs" / f"{recipe}.json")
                                   .read_text())["command"])
 
 

@@ -9,7 +9,7 @@ import torch
 
 from drwkv.models import make_model
 from drwkv.models.decision import RWKV_NO_DECAY, weight_decay_groups
-from tests.test_models import ACT_DIM, RWKV_KINDS, STATE_DIM, episode, small_model
+from modelgen import ACT_DIM, RWKV_KINDS, STATE_DIM, episode, small_model
 
 
 @pytest.fixture(autouse=True)
@@ -141,7 +141,7 @@ def test_episode_lanes_walk_whole_episodes_in_consecutive_segments():
     import numpy as np
 
     from drwkv.training.segments import EpisodeLanes, SegmentSampler, StateNormalizer
-    from tests.datagen import synthetic_dataset
+    from datagen import synthetic_dataset
 
     data = synthetic_dataset(episodes=5, length=30)
     sampler = SegmentSampler(data, context_len=8, reward_scale=1.0, normalizer=StateNormalizer.fit(data.observations))
@@ -186,7 +186,7 @@ def test_loss_normalization_real_steps_or_corl_all_slots():
 @pytest.fixture(scope="module")
 def dataset_file(tmp_path_factory):
     from drwkv.datasets import write_d4rl
-    from tests.datagen import synthetic_dataset
+    from datagen import synthetic_dataset
 
     path = tmp_path_factory.mktemp("data") / "synthetic.hdf5"
     write_d4rl(synthetic_dataset(length=30), path)
@@ -255,7 +255,7 @@ def test_dt_with_state_carry_or_recurrent_evaluation_is_refused_on_the_command_l
 def test_lifelong_paper_preset_and_the_multitask_ceiling_keeps_one_optimiser(tmp_path):
     from drwkv.datasets import write_d4rl
     from drwkv.lifelong import PRESETS, LifelongConfig, LifelongRun
-    from tests.datagen import synthetic_dataset
+    from datagen import synthetic_dataset
 
     paper = LifelongConfig(**PRESETS["paper"])
     assert (paper.n_layers, paper.learning_rate, paper.warmup_steps, paper.updates_per_task) == (12, 1e-4, 1000, 10_000)

@@ -11,7 +11,7 @@ from drwkv.models import load_model, make_model
 from drwkv.models.dropout import Dropout, keep_mask
 from drwkv.models.transformer import CausalSelfAttention, TransformerBlock
 
-FIXTURES = Path(__file__).parent / "fixtures"
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
 
 @pytest.mark.parametrize("p", [0.1, 0.5, 0.9])
