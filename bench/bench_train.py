@@ -40,6 +40,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from drwkv.mixed_precision import PRECISIONS, bf16_hardware
 from drwkv.models import make_model
 from drwkv.models.config import KINDS as MODEL_KINDS
+from drwkv.training.memory import peak_rss_mb, rss_mb
 from drwkv.training.segments import Batch
 from drwkv.training.trainer import Trainer
 
@@ -268,18 +269,8 @@ def profile_table(profiles: dict) -> str:
 # Peak RSS only rises within a process, so each (kind, K) is measured in its own child process; the rounds
 # interleave the children (round 1: every K and kind, round 2: again, ...) so a load that comes and goes
 # slows all of them alike and the ratios within one run hold.
-def rss_mb() -> float:
-    """This process's resident set now (VmRSS), in MB."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
-
-
 def child_measure(spec: dict) -> dict:
     """Run in the child: one warm-up update, then ``updates`` timed ones; times and the RSS peak."""
-    import resource
-
     torch.set_num_threads(spec["threads"])
     updater = Updater(spec["kind"], spec["context"], spec["batch"], spec["precision"], **spec["model"])
     before = rss_mb()
@@ -289,7 +280,7 @@ def child_measure(spec: dict) -> dict:
         start = time.perf_counter()
         updater()
         times.append(time.perf_counter() - start)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB on Linux
+    peak = peak_rss_mb()
     return {"seconds_per_update": statistics.median(times), "peak_rss_mb": peak, "rss_before_mb": before,
             "params": sum(p.numel() for p in updater.trainer.model.parameters())}
 

@@ -26,6 +26,7 @@ from drwkv.training.assembly import assemble_run
 from drwkv.training.config import CORL_TARGET_RETURNS, PRESETS, TrainConfig
 from drwkv.training.evaluation import EvalResult, eval_env_kwargs, evaluate_model, resolve_eval_mode
 from drwkv.training.interrupts import Interrupted
+from drwkv.training.memory import peak_rss_mb, rss_mb
 from drwkv.training.resume import check_resumable, config_defaults
 from drwkv.training.run_files import CsvLog, finite_or_none, plot_training_curves, write_json
 from drwkv.training.segments import StateNormalizer
@@ -172,9 +173,14 @@ def write_run_files(out: Path, config: TrainConfig, run_: Run) -> None:
 
 
 def run_summary(out: Path, config: TrainConfig, run_: Run, final: list[dict], per_mode: dict[str, list[dict]],
-                policy_time: list[float], wall_s: float) -> dict:
-    """summary.json: the headline evaluation (the first target, in eval_mode), the others, and the costs."""
+                policy_time: list[float], wall_s: float, memory: dict) -> dict:
+    """summary.json: the headline evaluation (the first target, in eval_mode), the others, and the costs.
+
+    The memory figures are the last session's, and only if it trained (a rerun of a finished run's last
+    evaluation does not): its peak resident set through training, and the increase over the resident set
+    before its first update (the training step's own memory; see drwkv.training.memory)."""
     dataset, primary = run_.dataset, final[0]
+    updates, trained = run_.trainer.state.step, run_.trainer.state.step > memory["first_step"]
     return {
         "kind": config.kind,
         "dataset": dataset.metadata.name,
@@ -194,6 +200,9 @@ def run_summary(out: Path, config: TrainConfig, run_: Run, final: list[dict], pe
         "per_target": final,
         "per_mode": per_mode,  # other_eval_modes: the same evaluation in each further mode
         "train_time_s": round(run_.trainer.state.elapsed_s, 2),
+        "ms_per_update": round(1000 * run_.trainer.state.elapsed_s / updates, 2) if updates else None,
+        "train_peak_rss_mb": round(memory["peak_mb"], 1) if trained else None,
+        "train_rss_increase_mb": round(memory["peak_mb"] - memory["before_mb"], 1) if trained else None,
         "wall_time_s": round(wall_s, 2),  # all sessions of the run
         "run_dir": str(out),
     }
@@ -244,6 +253,7 @@ def train_in(out: Path, config: TrainConfig) -> dict:
 
     start = time.perf_counter()
     clock = UpdateClock(trainer.state.step, config.updates)
+    memory = {"before_mb": rss_mb(), "first_step": trainer.state.step}  # this session's training memory
 
     def maybe_evaluate(step: int) -> None:
         if (cost := clock.tick(step)) is not None:
@@ -258,12 +268,13 @@ def train_in(out: Path, config: TrainConfig) -> dict:
                       on_checkpoint=lambda step: trainer.save_checkpoint(
                           checkpoint, extra={"wall_s": earlier_wall_s + time.perf_counter() - start}),
                       description=f"{config.kind} on {dataset.metadata.name}")
+        memory["peak_mb"] = peak_rss_mb()  # before the final evaluation, which builds environments
         final = evaluate_all(trainer.state.step)
     finally:
         logs.close()
     trainer.model.save(out / "model.pt")
     summary = run_summary(out, config, run_, final, per_mode, policy_time,
-                          earlier_wall_s + time.perf_counter() - start)
+                          earlier_wall_s + time.perf_counter() - start, memory)
     write_json(out / "summary.json", summary)
     return summary
 

@@ -89,6 +89,31 @@ def test_segment_sampling_is_proportional_to_length():
     assert starts.max() == 29 and starts.min() == 0
 
 
+def test_episode_segment_starts_begin_every_segment_at_step_zero():
+    short = synthetic_dataset(episodes=1, length=10, seed=1)
+    long = synthetic_dataset(episodes=1, length=30, seed=2)
+    sampler = SegmentSampler([short, long], 40, 1.0, StateNormalizer.fit(short.observations, enabled=False),
+                             starts="episode")
+    rng = np.random.default_rng(0)
+    batch = sampler.sample(512, rng)
+    assert torch.all(batch.timesteps[:, 0] == 0)
+    real = batch.padding_mask.sum(1).numpy()  # K = 40 holds either whole episode
+    assert set(real.tolist()) == {10, 30}
+    # each episode equally likely, not in proportion to length as with uniform starts
+    assert abs((real == 10).mean() - 0.5) < 0.07
+    np.testing.assert_array_equal(batch.states[real == 30][0, :30].numpy(), long.observations)
+    with pytest.raises(ValueError, match="segment starts must be one of uniform, episode, got 'middle'"):
+        SegmentSampler(short, 4, 1.0, StateNormalizer.fit(short.observations), starts="middle")
+
+
+def test_segment_starts_are_checked_in_the_config(dataset_file, tmp_path, capsys):
+    assert train_main(tiny_args(dataset_file, tmp_path / "a", segment_starts="middle")) == 2
+    assert "segment_starts must be one of ('uniform', 'episode'), got 'middle'" in capsys.readouterr().err
+    assert train_main(tiny_args(dataset_file, tmp_path / "b", kind="drwkv6", state_carry=True,
+                                segment_starts="episode")) == 2
+    assert "state_carry's lanes already walk whole episodes" in capsys.readouterr().err
+
+
 def test_masked_loss_ignores_padding():
     pred, target = torch.zeros(1, 3, 2), torch.ones(1, 3, 2)
     target[0, 2] = 100.0  # a padded step with a huge error
@@ -106,6 +131,9 @@ def test_run_writes_its_outputs(dataset_file, tmp_path):
         assert key in summary
     assert summary["updates"] == 12 and summary["kind"] == "dt" and summary["normalized_score"] is None
     assert np.isfinite(summary["eval_return_mean"])
+    # the training cost: time per update over the run, this session's peak memory and its training increase
+    assert summary["ms_per_update"] == pytest.approx(1000 * summary["train_time_s"] / 12, abs=1.0)  # time: 2 decimals
+    assert summary["train_peak_rss_mb"] > summary["train_rss_increase_mb"] >= 0
     for name in ("config.json", "checkpoint.pt", "metrics.csv", "eval.csv", "curves.png", "model.pt", "policy.json"):
         assert (out / name).is_file(), name
     eval_rows = (out / "eval.csv").read_text().strip().splitlines()

@@ -49,8 +49,9 @@ def _train_finished(run_dir: Path) -> bool:
 
 
 # A train run's scores in its other evaluation modes and at its further targets (other_eval_modes, a second
-# target return), beside the headline (eval_mode, the first target).
-TRAIN_EXTRA = ("normalized_score_recurrent", "normalized_score_window", "normalized_score_target2")
+# target return), beside the headline (eval_mode, the first target); and its training cost.
+TRAIN_EXTRA = ("normalized_score_recurrent", "normalized_score_window", "normalized_score_target2",
+               "ms_per_update", "train_rss_increase_mb")
 
 
 def _train_metrics(run_dir: Path) -> dict[str, Any]:
@@ -63,6 +64,7 @@ def _train_metrics(run_dir: Path) -> dict[str, Any]:
                                               else rows[0].get("normalized_score") if rows else None)
     targets = summary.get("per_target") or []
     metrics["normalized_score_target2"] = targets[1].get("normalized_score") if len(targets) > 1 else None
+    metrics.update({key: summary.get(key) for key in ("ms_per_update", "train_rss_increase_mb")})
     return metrics
 
 

@@ -127,7 +127,9 @@ def run_trials(command: Command, trials: list[Trial], *, address: str | None = N
     ours = not ray.is_initialized()  # a caller's own Ray session is used as it is, and left running
     if ours:
         start_ray(address, num_cpus)
-    task = ray.remote(num_cpus=cpus_per_trial, max_retries=0)(run_trial)
+    # max_calls=1: every trial runs in a fresh worker process, so nothing of one trial (torch's thread
+    # settings, the allocator's kept memory, the peak resident set its summary reports) reaches the next.
+    task = ray.remote(num_cpus=cpus_per_trial, max_retries=0, max_calls=1)(run_trial)
     running: dict[Any, Trial] = {}
     counts = collections.Counter(o.status for o in outcomes.values())
     bar = tqdm(total=len(trials), file=sys.stderr, initial=counts["done"], desc=f"sweep {command.name}", unit="trial",

@@ -96,8 +96,8 @@ def assemble_run(config: SharedConfig, dataset_names: Sequence[str], normalizati
     if len(dims) != 1:
         raise ValueError(f"the tasks' datasets disagree on (observation, action) sizes: {sorted(dims)}")
     normalizers = fit_normalizers(datasets, normalization)
-    samplers = [SegmentSampler(d, config.context_len, config.reward_scale, n,
-                               max_timestep=config.max_ep_len - 1) for d, n in zip(datasets, normalizers)]
+    samplers = [SegmentSampler(d, config.context_len, config.reward_scale, n, max_timestep=config.max_ep_len - 1,
+                               starts=config.segment_starts) for d, n in zip(datasets, normalizers)]
     obs_dim, act_dim = dims.pop()
     torch.manual_seed(config.seed)
     model = make_model(config.kind, obs_dim, act_dim, **config.model_settings())

@@ -31,6 +31,7 @@ from drwkv.flags import parse_config
 from drwkv.mixed_precision import check_precision
 from drwkv.models.config import KINDS, ArchitectureConfig, ModelConfig
 from drwkv.models.decision import WEIGHT_DECAY_SCOPES
+from drwkv.training.segments import SEGMENT_STARTS
 
 # Evaluation reset noise on the D'Claw fingers (drwkv_envs.dclaw's reset_noise_scale, which allows 0-0.5 rad):
 # the fixed task is deterministic, so without it a success "rate" is 0 or 1.
@@ -155,6 +156,10 @@ class OptimConfig:
     # Truncated BPTT (DRWKV, single-task runs only): each batch row walks its own episode in consecutive
     # segments, starting each from the previous segment's detached final state (segments.EpisodeLanes).
     state_carry: bool = False
+    # Where a training segment starts: "uniform" (any step of its episode, in proportion to length: CORL's
+    # sampler) or "episode" (step 0 of a uniformly drawn episode; with K >= the episode's length every row
+    # is the whole episode, the batches state_carry's lanes give a recurrent model).
+    segment_starts: str = "uniform"
     reward_scale: float = 0.01  # return-to-go is multiplied by this before it enters the model
 
     def check_optim(self) -> None:
@@ -168,6 +173,11 @@ class OptimConfig:
         check_precision(self.precision)
         if self.loss_normalization not in LOSS_NORMALIZATIONS:
             raise ValueError(f"loss_normalization must be one of {LOSS_NORMALIZATIONS}, got {self.loss_normalization!r}")
+        if self.segment_starts not in SEGMENT_STARTS:
+            raise ValueError(f"segment_starts must be one of {SEGMENT_STARTS}, got {self.segment_starts!r}")
+        if self.state_carry and self.segment_starts != "uniform":
+            raise ValueError("segment_starts applies to independent segments; state_carry's lanes already walk "
+                             "whole episodes from step 0 (leave segment_starts at 'uniform')")
         if self.weight_decay_scope not in WEIGHT_DECAY_SCOPES:
             raise ValueError(f"weight_decay_scope must be one of {WEIGHT_DECAY_SCOPES}, got {self.weight_decay_scope!r}")
 

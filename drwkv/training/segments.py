@@ -1,7 +1,9 @@
 """Training segments: K-step windows of trajectories, as a decision model consumes them.
 
-Trajectories are drawn in proportion to their length (so every step is equally likely to start a
-segment) and a segment starts at a uniformly chosen step of its trajectory (CORL's scheme). A segment
+By default trajectories are drawn in proportion to their length (so every step is equally likely to start
+a segment) and a segment starts at a uniformly chosen step of its trajectory (CORL's scheme). With
+``starts="episode"`` every trajectory is equally likely and every segment starts at its step 0: a task
+whose decision depends on the first step (the T-maze's cue) then has it in every segment. A segment
 that runs past the end of its trajectory is padded on the right and masked: causal models never let
 later (padded) tokens change earlier ones, and the loss ignores them.
 
@@ -60,16 +62,22 @@ class Batch:
                        ("states", "actions", "returns_to_go", "timesteps", "padding_mask")))
 
 
+SEGMENT_STARTS = ("uniform", "episode")
+
+
 class SegmentSampler:
     """Draws batches of K-step segments from the complete episodes of one or more datasets."""
 
     def __init__(self, datasets: list[TrajectoryDataset] | TrajectoryDataset, context_len: int,
-                 reward_scale: float, normalizer: StateNormalizer, max_timestep: int | None = None):
+                 reward_scale: float, normalizer: StateNormalizer, max_timestep: int | None = None,
+                 starts: str = "uniform"):
         if isinstance(datasets, TrajectoryDataset):
             datasets = [datasets]
         if not datasets:
             raise ValueError("SegmentSampler needs at least one dataset")
-        self.context_len = context_len
+        if starts not in SEGMENT_STARTS:
+            raise ValueError(f"segment starts must be one of {', '.join(SEGMENT_STARTS)}, got {starts!r}")
+        self.context_len, self.starts = context_len, starts
         states, actions, rtg, steps, starts, lengths = [], [], [], [], [], []
         offset = 0
         for data in datasets:
@@ -99,7 +107,10 @@ class SegmentSampler:
         return int(self.episode_lengths.sum())
 
     def draw(self, batch_size: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Episode indices (in proportion to length) and uniform start offsets within them."""
+        """Episode indices and start offsets within them: in proportion to length and uniform offsets, or
+        (``starts="episode"``) uniform episodes from step 0."""
+        if self.starts == "episode":
+            return rng.integers(0, len(self.episode_lengths), size=batch_size), np.zeros(batch_size, np.int64)
         episodes = rng.choice(len(self.episode_lengths), size=batch_size, p=self.episode_probs)
         return episodes, rng.integers(0, self.episode_lengths[episodes])
 

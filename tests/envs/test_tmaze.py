@@ -197,14 +197,22 @@ def test_recipe_expands_to_checked_trials(tmp_path):
         assert config.eval_episodes == 50 and config.target_returns == (0.9,) and config.max_ep_len >= length
         if config.kind == "dt":
             assert not config.state_carry and config.eval_mode is None  # over its K-step window
+            # K = L samples whole episodes from step 0 (the cue in every segment), as the DRWKV lanes do
+            assert config.segment_starts == ("episode" if config.context_len == length else "uniform") or (
+                length == config.context_len == 20)
         else:  # DRWKV: trained on episode lanes, evaluated recurrently
             assert config.kind in ("drwkv6", "drwkv7") and config.state_carry
-            assert config.eval_mode in (None, "recurrent")
-        kinds.setdefault(length, set()).add((config.kind, config.context_len))
-    assert kinds == {20: {("dt", 20), ("drwkv6", 20), ("drwkv7", 20)},
-                     100: {("dt", 20), ("dt", 100), ("drwkv6", 100), ("drwkv6", 20), ("drwkv7", 100)},
-                     400: {("dt", 20), ("drwkv6", 400), ("drwkv6", 20), ("drwkv7", 400)},
-                     1000: {("dt", 20), ("drwkv6", 1000), ("drwkv6", 20), ("drwkv7", 1000)}}
+            assert config.eval_mode in (None, "recurrent") and config.segment_starts == "uniform"
+        kinds.setdefault(length, set()).add((config.kind, config.context_len, config.segment_starts))
+    assert len({t.name for t in trials}) == len(trials) == 51
+    assert kinds == {20: {("dt", 20, "uniform"), ("dt", 20, "episode"), ("drwkv6", 20, "uniform"),
+                          ("drwkv7", 20, "uniform")},
+                     100: {("dt", 20, "uniform"), ("dt", 100, "episode"), ("drwkv6", 100, "uniform"),
+                           ("drwkv6", 20, "uniform"), ("drwkv7", 100, "uniform")},
+                     400: {("dt", 20, "uniform"), ("drwkv6", 400, "uniform"), ("drwkv6", 20, "uniform"),
+                           ("drwkv7", 400, "uniform")},
+                     1000: {("dt", 20, "uniform"), ("drwkv6", 1000, "uniform"), ("drwkv6", 20, "uniform"),
+                            ("drwkv7", 1000, "uniform")}}
 
 
 def test_tiny_run_reports_success(tmp_path):

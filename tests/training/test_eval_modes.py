@@ -42,6 +42,9 @@ def test_a_drwkv_run_is_evaluated_in_both_modes_with_window_the_headline(dataset
     assert metrics["normalized_score_window"] == summary["normalized_score"]
     assert metrics["normalized_score_recurrent"] == recurrent[0]["normalized_score"]
     assert metrics["normalized_score_target2"] == summary["per_target"][1]["normalized_score"]
+    # the training cost columns a sweep shows (the T-maze recipe's time per update and memory)
+    assert metrics["ms_per_update"] == summary["ms_per_update"] > 0
+    assert metrics["train_rss_increase_mb"] == summary["train_rss_increase_mb"] is not None
 
 
 def test_bad_other_eval_modes_are_refused():
