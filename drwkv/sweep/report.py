@@ -78,17 +78,29 @@ def headline(columns: tuple[str, ...], table: list[dict[str, Any]]) -> str | Non
     return None
 
 
+RECENT_TRIALS = 4  # the ETA's sample: the load on a shared machine changes, so the latest trials say most
+
+
+def _finished_at(row: dict[str, Any]) -> float:
+    try:
+        return Path(row["run_dir"]).stat().st_mtime
+    except (KeyError, TypeError, OSError):
+        return 0.0
+
+
 def progress_line(rows: list[dict[str, Any]], capacity: int | None) -> str:
-    """Each state's count, and the ETA of the unfinished trials from the finished ones' mean wall time."""
+    """Each state's count, and the ETA of the unfinished trials from the mean wall time of the trials that
+    finished last (their run folders' modification times)."""
     counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "running", "pending", "interrupted", "failed")}
     line = "State: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n) + "."
-    times = [float(r["wall_time_s"]) for r in rows if r["status"] == "done" and _number(r.get("wall_time_s"))]
+    done = sorted((r for r in rows if r["status"] == "done" and _number(r.get("wall_time_s"))), key=_finished_at)
+    recent = [float(r["wall_time_s"]) for r in done[-RECENT_TRIALS:]]
     left = counts["running"] * 0.5 + counts["pending"] + counts["interrupted"]
-    if times and left and capacity:
-        mean = float(np.mean(times))
+    if recent and left and capacity:
+        mean = float(np.mean(recent))
         eta_h = left * mean / capacity / 3600
-        line += (f" ETA of the rest: about {eta_h:.1f} h at {capacity} trial(s) at a time (finished trials took "
-                 f"{mean / 60:.0f} min on average; running ones counted as half done).")
+        line += (f" ETA of the rest: about {eta_h:.1f} h at {capacity} trial(s) at a time (the last {len(recent)} "
+                 f"finished trials took {mean / 60:.0f} min on average; running ones counted as half done).")
     return line
 
 

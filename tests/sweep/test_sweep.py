@@ -303,6 +303,22 @@ def test_the_summary_states_each_trials_state_and_the_grids_eta():
     assert line.startswith("State: 2 done, 1 running, 2 pending.") and "about 0.3 h at 2 trial(s)" in line
 
 
+def test_the_eta_follows_the_trials_that_finished_last(tmp_path):
+    import os
+
+    from drwkv.sweep.report import progress_line
+
+    rows = []
+    for i, minutes in enumerate([120] * 4 + [10] * 4):  # a loaded session's trials, then an idle one's
+        run = tmp_path / f"t{i}"
+        run.mkdir()
+        os.utime(run, (1000.0 + i, 1000.0 + i))
+        rows.append({"status": "done", "wall_time_s": 60.0 * minutes, "run_dir": str(run)})
+    rows += [{"status": "pending", "wall_time_s": None, "run_dir": str(tmp_path / "p")}] * 12
+    line = progress_line(rows, capacity=2)
+    assert "about 1.0 h at 2 trial(s) at a time (the last 4 finished trials took 10 min" in line
+
+
 def test_a_sweep_written_before_a_setting_existed_still_resumes(dataset_file, tmp_path, capsys):
     out = tmp_path / "sweep"
     trials = trials_of(["train", "--out", str(out), *tiny(dataset_file, seed=[0, 1])], out)
