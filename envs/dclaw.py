@@ -47,6 +47,7 @@ from gymnasium import spaces  # noqa: E402
 
 from drwkv_envs import mjcf as claw  # noqa: E402
 from drwkv_envs import task  # noqa: E402
+from drwkv_envs.actions import checked_action  # noqa: E402
 
 SUBSTEPS = 40
 CONTROL_DT = SUBSTEPS * claw.TIMESTEP  # 0.1 s
@@ -136,17 +137,6 @@ class DClawTurnEnv(gym.Env):
         info["success"] = info["is_success"] = task.is_success(error)
         return info
 
-    def _check_action(self, action) -> np.ndarray:
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"DClawTurnEnv: action must be 9 numbers, got {action!r}") from exc
-        if a.shape != (NUM_JOINTS,):
-            raise ValueError(f"DClawTurnEnv: action must have shape (9,), got {a.shape}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"DClawTurnEnv: action must be finite, got {a.tolist()}")
-        return a
-
     # ----------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode. ``options`` may fix ``start_angle`` and/or ``target_angle`` (radians)."""
@@ -203,7 +193,8 @@ class DClawTurnEnv(gym.Env):
         return self._observation()
 
     def step(self, action):
-        a = np.clip(self._check_action(action), -1.0, 1.0)  # a new array: the caller's action stays as it was
+        # np.clip makes a new array: the caller's action stays as it was.
+        a = np.clip(checked_action(action, NUM_JOINTS, "DClawTurnEnv"), -1.0, 1.0)
         target = self._ctrl_mid + a * self._ctrl_half
         # The speed bound limits how far the target may lie from where the joint is now (ROBEL's
         # pipeline), then the target is held inside the commanded range (MuJoCo's ctrlrange clamp).

@@ -33,6 +33,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
 
+from drwkv_envs.actions import checked_action
+
 OBS_DIM, ACT_DIM = 3, 2
 DEFAULT_LENGTH = 100
 FULL_CORRIDOR_COST = 0.1  # the default step cost is this / L
@@ -91,17 +93,6 @@ class TMazeEnv(gym.Env):
         return {"success": correct, "is_success": correct, "cue": self.cue, "position": self.position,
                 "turned": self.turned}
 
-    def _check_action(self, action) -> np.ndarray:
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"TMazeEnv: action must be 2 numbers, got {action!r}") from exc
-        if a.shape != (ACT_DIM,):
-            raise ValueError(f"TMazeEnv: action must have shape (2,), got {a.shape}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"TMazeEnv: action must be finite, got {a.tolist()}")
-        return a
-
     # ----------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start in cell 0 with a new cue (drawn, or ``options["cue"]``)."""
@@ -120,7 +111,7 @@ class TMazeEnv(gym.Env):
     def step(self, action):
         if self.turned is not None:
             raise RuntimeError("TMazeEnv.step: the episode has ended (the agent turned); call reset()")
-        a = self._check_action(action)
+        a = checked_action(action, ACT_DIM, "TMazeEnv")
         reward = -self.step_cost
         terminated = False
         if self.at_junction:
