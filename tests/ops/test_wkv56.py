@@ -6,6 +6,7 @@ import torch
 
 from drwkv import ops
 from drwkv.ops import reference
+from wkvcheck import assert_matches_reference, assert_outputs_close, values_and_grads
 
 OPS = {"wkv5": (ops.wkv5, reference.wkv5), "wkv6": (ops.wkv6, reference.wkv6)}
 RAW_OPS = {"wkv5": torch.ops.drwkv.wkv5_forward.default, "wkv6": torch.ops.drwkv.wkv6_forward.default}
@@ -21,29 +22,6 @@ def make_inputs(name, B, T, H, N, dtype=torch.float64, seed=0, w_range=(-3.0, 1.
     u = torch.randn(H, N, generator=g, dtype=dtype) * 0.5
     s = torch.randn(B, H, N, N, generator=g, dtype=dtype) * 0.5 if state else None
     return r, k, v, w, u, s
-
-
-def loss_of(y, s, gy, gs):
-    return (y * gy).sum() + (s * gs).sum()
-
-
-def values_and_grads(fn, inputs, seed=1):
-    """(y, s) and the gradients of a random linear loss of both outputs w.r.t. every input."""
-    leaves = [t.detach().clone().requires_grad_() for t in inputs]
-    y, s = fn(*leaves)
-    g = torch.Generator().manual_seed(seed)
-    gy = torch.randn(y.shape, generator=g, dtype=torch.float64).to(y.dtype)
-    gs = torch.randn(s.shape, generator=g, dtype=torch.float64).to(s.dtype)
-    grads = torch.autograd.grad(loss_of(y, s, gy, gs), leaves)
-    return y.detach(), s.detach(), grads
-
-
-def assert_close_scaled(actual, expected, rtol, what):
-    """Compare with a tolerance relative to the expected tensor's magnitude (sums of many terms)."""
-    expected = expected.to(actual.dtype)
-    scale = expected.abs().max().item() + 1e-30
-    err = (actual - expected).abs().max().item()
-    assert err <= rtol * scale, f"{what}: max error {err:.3g} vs scale {scale:.3g}"
 
 
 INPUT_NAMES = ("r", "k", "v", "w", "u", "state")
@@ -97,15 +75,8 @@ SHAPES = [
 def test_matches_reference(name, dtype, shape):
     fn, ref = OPS[name]
     inputs64 = make_inputs(name, *shape, seed=hash(shape) % 1000)
-    y_ref, s_ref, g_ref = values_and_grads(ref, inputs64)
-    y, s, grads = values_and_grads(fn, [t.to(dtype) for t in inputs64])
-    assert y.dtype == dtype and s.dtype == dtype
     rtol = 1e-11 if dtype == torch.float64 else 2e-5
-    assert_close_scaled(y, y_ref, rtol, "y")
-    assert_close_scaled(s, s_ref, rtol, "state")
-    for input_name, g, gr in zip(INPUT_NAMES, grads, g_ref):
-        assert g.shape == gr.shape and g.dtype == dtype
-        assert_close_scaled(g, gr, rtol * 10, f"grad {input_name}")
+    assert_matches_reference(fn, ref, inputs64, dtype, rtol, rtol * 10, INPUT_NAMES)
 
 
 @pytest.mark.parametrize("name", ["wkv5", "wkv6"])
@@ -225,27 +196,18 @@ def test_extreme_decays_stay_finite_and_exact(name, dtype):
     inputs = list(make_inputs(name, 2, 200, 2, 16, w_range=(-8.0, 4.0)))
     w = inputs[3]
     w.view(-1)[0], w.view(-1)[1] = -8.0, 4.0
-    y, s, grads = values_and_grads(fn, [t.to(dtype) for t in inputs])
+    y, s, grads = got = values_and_grads(fn, [t.to(dtype) for t in inputs])
     for t in (y, s, *grads):
         assert torch.isfinite(t).all()
-    y_ref, s_ref, g_ref = values_and_grads(ref, inputs)
     rtol = 1e-10 if dtype == torch.float64 else 1e-4
-    assert_close_scaled(y, y_ref, rtol, "y")
-    assert_close_scaled(s, s_ref, rtol, "state")
-    for input_name, g, gr in zip(INPUT_NAMES, grads, g_ref):
-        assert_close_scaled(g, gr, rtol * 10, f"grad {input_name}")
+    assert_outputs_close(got, values_and_grads(ref, inputs), rtol, rtol * 10, INPUT_NAMES)
 
 
 @pytest.mark.parametrize("name", ["wkv5", "wkv6"])
 def test_long_sequence_T5000(name):
     fn, ref = OPS[name]
     inputs = make_inputs(name, 1, 5000, 2, 3, w_range=(-6.0, 0.0))
-    y, s, grads = values_and_grads(fn, inputs)
-    y_ref, s_ref, g_ref = values_and_grads(ref, inputs)
-    assert_close_scaled(y, y_ref, 1e-10, "y")
-    assert_close_scaled(s, s_ref, 1e-10, "state")
-    for input_name, g, gr in zip(INPUT_NAMES, grads, g_ref):
-        assert_close_scaled(g, gr, 1e-9, f"grad {input_name}")
+    assert_matches_reference(fn, ref, inputs, torch.float64, 1e-10, 1e-9, INPUT_NAMES)
 
 
 @pytest.mark.parametrize("name", ["wkv5", "wkv6"])

@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 
 from drwkv import ops
 from drwkv.ops.wkv7 import reference
+from wkvcheck import assert_matches_reference, assert_outputs_close, values_and_grads
 
 RAW = torch.ops.drwkv.wkv7_forward.default
 INPUT_NAMES = ("r", "w", "k", "v", "a", "b", "state")
@@ -24,41 +25,6 @@ def make_inputs(B, T, H, N, dtype=torch.float64, seed=0, w_range=(-3.0, 1.0), st
     a, b = -kk, kk * torch.rand(B, T, H, N, generator=g, dtype=dtype) * iclr
     s = torch.randn(B, H, N, N, generator=g, dtype=dtype) * 0.5 if state else None
     return r, w, k, v, a, b, s
-
-
-def values_and_grads(fn, inputs, seed=1):
-    """(y, s) and the gradients of a random linear loss of both outputs w.r.t. every input."""
-    leaves = [t.detach().clone().requires_grad_() for t in inputs]
-    y, s = fn(*leaves)
-    g = torch.Generator().manual_seed(seed)
-    gy = torch.randn(y.shape, generator=g, dtype=torch.float64).to(y.dtype)
-    gs = torch.randn(s.shape, generator=g, dtype=torch.float64).to(s.dtype)
-    # T = 0 leaves the token inputs out of the graph: their gradients are zeros.
-    grads = torch.autograd.grad((y * gy).sum() + (s * gs).sum(), leaves, allow_unused=True,
-                                materialize_grads=True)
-    return y.detach(), s.detach(), grads
-
-
-def assert_close_scaled(actual, expected, rtol, what):
-    """Compare with a tolerance relative to the expected tensor's magnitude (sums of many terms)."""
-    expected = expected.to(actual.dtype)
-    assert actual.shape == expected.shape, f"{what}: shape {tuple(actual.shape)} vs {tuple(expected.shape)}"
-    if expected.numel() == 0:
-        return
-    scale = expected.abs().max().item() + 1e-30
-    err = (actual - expected).abs().max().item()
-    assert err <= rtol * scale, f"{what}: max error {err:.3g} vs scale {scale:.3g}"
-
-
-def assert_matches_reference(inputs64, dtype, rtol, grad_rtol):
-    y_ref, s_ref, g_ref = values_and_grads(reference.wkv7, inputs64)
-    y, s, grads = values_and_grads(ops.wkv7, [t.to(dtype) for t in inputs64])
-    assert y.dtype == dtype and s.dtype == dtype
-    assert_close_scaled(y, y_ref, rtol, "y")
-    assert_close_scaled(s, s_ref, rtol, "state")
-    for name, g, gr in zip(INPUT_NAMES, grads, g_ref):
-        assert g.shape == gr.shape and g.dtype == dtype
-        assert_close_scaled(g, gr, grad_rtol, f"grad {name}")
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -96,7 +62,8 @@ SHAPES = [
 @pytest.mark.parametrize("shape", SHAPES, ids=lambda s: "x".join(map(str, s)))
 def test_matches_reference(dtype, shape):
     rtol = 1e-11 if dtype == torch.float64 else 3e-5
-    assert_matches_reference(make_inputs(*shape, seed=sum(shape)), dtype, rtol, rtol * 10)
+    inputs = make_inputs(*shape, seed=sum(shape))
+    assert_matches_reference(ops.wkv7, reference.wkv7, inputs, dtype, rtol, rtol * 10, INPUT_NAMES)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -105,7 +72,7 @@ def test_matches_reference(dtype, shape):
 def test_fuzz_against_reference(B, T, H, N, w_lo, iclr, seed):
     """Random shapes (T = 0 included), decays from near 1 to near 0, removal strengths 0..1."""
     inputs = make_inputs(B, T, H, N, seed=seed, w_range=(w_lo, w_lo + 4.0), iclr=iclr)
-    assert_matches_reference(inputs, torch.float64, 1e-10, 1e-9)
+    assert_matches_reference(ops.wkv7, reference.wkv7, inputs, torch.float64, 1e-10, 1e-9, INPUT_NAMES)
 
 
 def test_zero_state_default():
@@ -231,26 +198,17 @@ def test_extreme_decays_stay_finite_and_exact(dtype):
     inputs = list(make_inputs(2, 200, 2, 16, w_range=(-8.0, 4.0)))
     w = inputs[1]
     w.view(-1)[:4] = torch.tensor([-8.0, 4.0, 60.0, 200.0], dtype=w.dtype)
-    y, s, grads = values_and_grads(ops.wkv7, [t.to(dtype) for t in inputs])
+    y, s, grads = got = values_and_grads(ops.wkv7, [t.to(dtype) for t in inputs])
     for t in (y, s, *grads):
         assert torch.isfinite(t).all()
-    y_ref, s_ref, g_ref = values_and_grads(reference.wkv7, inputs)
     rtol = 1e-10 if dtype == torch.float64 else 1e-4
-    assert_close_scaled(y, y_ref, rtol, "y")
-    assert_close_scaled(s, s_ref, rtol, "state")
-    for name, g, gr in zip(INPUT_NAMES, grads, g_ref):
-        assert_close_scaled(g, gr, rtol * 10, f"grad {name}")
+    assert_outputs_close(got, values_and_grads(reference.wkv7, inputs), rtol, rtol * 10, INPUT_NAMES)
 
 
 def test_long_sequence_T5000():
     """T = 5000: 128-step backward chunks (the chunk grows as sqrt(T)) and 40 checkpoints."""
     inputs = make_inputs(1, 5000, 2, 3, w_range=(-6.0, 0.0))
-    y, s, grads = values_and_grads(ops.wkv7, inputs)
-    y_ref, s_ref, g_ref = values_and_grads(reference.wkv7, inputs)
-    assert_close_scaled(y, y_ref, 1e-10, "y")
-    assert_close_scaled(s, s_ref, 1e-10, "state")
-    for name, g, gr in zip(INPUT_NAMES, grads, g_ref):
-        assert_close_scaled(g, gr, 1e-9, f"grad {name}")
+    assert_matches_reference(ops.wkv7, reference.wkv7, inputs, torch.float64, 1e-10, 1e-9, INPUT_NAMES)
 
 
 def test_non_contiguous_inputs():
