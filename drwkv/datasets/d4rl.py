@@ -54,18 +54,13 @@ def _read_float(group: h5py.Group, key: str) -> float | None:
     return None if np.isnan(value) else value
 
 
-def read_d4rl(path: str | os.PathLike, env_id: str | None = None, name: str | None = None) -> TrajectoryDataset:
-    """Reads a D4RL-layout HDF5 file from a local path into a validated ``TrajectoryDataset``.
+_TEXT_METADATA = ("name", "env_id", "source", "extra_json", "env_kwargs_json")
+_FLOAT_METADATA = ("ref_min_score", "ref_max_score", "max_episode_steps")
 
-    ``env_id`` overrides what the file says (D4RL's own files do not say); reference scores come from
-    the file's metadata if present, else from D4RL's table by environment family (hopper, ...).
-    A trailing partial episode is kept in the flat arrays, counted in ``partial_tail_steps`` and
-    reported with a warning.
-    """
-    path = Path(path)
-    context = f"D4RL file {str(path)!r}"
-    if not path.is_file():
-        raise DatasetError(f"{context}: no such file")
+
+def _read_hdf5(path: Path, context: str) -> tuple[dict, np.ndarray | None, dict]:
+    """The file's required arrays, its ``next_observations`` (None when absent) and our metadata entries
+    (None for each one absent), as stored; a ``DatasetError`` for a file that is not a D4RL file."""
     try:
         with h5py.File(path, "r") as file:
             missing = [key for key in REQUIRED_KEYS if key not in file]
@@ -79,19 +74,29 @@ def read_d4rl(path: str | os.PathLike, env_id: str | None = None, name: str | No
                 raise DatasetError(f"{context}: {not_datasets} must be datasets, not groups")
             raw = {key: file[key][()] for key in REQUIRED_KEYS}
             next_observations = file["next_observations"][()] if "next_observations" in file else None
-            stored_name = _read_text(file, METADATA_PREFIX + "name")
-            stored_env = _read_text(file, METADATA_PREFIX + "env_id")
-            stored_source = _read_text(file, METADATA_PREFIX + "source")
-            stored_min = _read_float(file, METADATA_PREFIX + "ref_min_score")
-            stored_max = _read_float(file, METADATA_PREFIX + "ref_max_score")
-            stored_extra = _read_text(file, METADATA_PREFIX + "extra_json")
-            stored_env_kwargs = _read_text(file, METADATA_PREFIX + "env_kwargs_json")
-            stored_max_steps = _read_float(file, METADATA_PREFIX + "max_episode_steps")
+            stored = {key: _read_text(file, METADATA_PREFIX + key) for key in _TEXT_METADATA}
+            stored.update({key: _read_float(file, METADATA_PREFIX + key) for key in _FLOAT_METADATA})
     except DatasetError:
         raise
     except (OSError, KeyError, RuntimeError) as error:
         # h5py reports a cut-off file as OSError ("truncated file: eof = ..."), at open or at read.
         raise DatasetError(f"{context}: cannot be read as HDF5 (truncated or corrupt file?): {error}") from error
+    return raw, next_observations, stored
+
+
+def read_d4rl(path: str | os.PathLike, env_id: str | None = None, name: str | None = None) -> TrajectoryDataset:
+    """Reads a D4RL-layout HDF5 file from a local path into a validated ``TrajectoryDataset``.
+
+    ``env_id`` overrides what the file says (D4RL's own files do not say); reference scores come from
+    the file's metadata if present, else from D4RL's table by environment family (hopper, ...).
+    A trailing partial episode is kept in the flat arrays, counted in ``partial_tail_steps`` and
+    reported with a warning.
+    """
+    path = Path(path)
+    context = f"D4RL file {str(path)!r}"
+    if not path.is_file():
+        raise DatasetError(f"{context}: no such file")
+    raw, next_observations, stored = _read_hdf5(path, context)
 
     arrays = {
         "observations": as_float32(raw["observations"], context, "observations"),
@@ -107,21 +112,22 @@ def read_d4rl(path: str | os.PathLike, env_id: str | None = None, name: str | No
     if next_observations is not None:
         next_observations = as_float32(next_observations, context, "next_observations")
 
-    env = env_id or stored_env or d4rl_environment(path.stem) or path.stem
-    if not (env_id or stored_env) and env != path.stem:
+    env = env_id or stored["env_id"] or d4rl_environment(path.stem) or path.stem
+    if not (env_id or stored["env_id"]) and env != path.stem:
         print(f"{path.name}: a D4RL file, which records no environment: evaluated in {env} (gymnasium's v5 of "
               f"D4RL's {path.stem.split('-')[0]}; --env-id chooses another)", file=sys.stderr)
-    default_min, default_max = reference_scores(env if env_id or stored_env else path.name)
+    default_min, default_max = reference_scores(env if env_id or stored["env_id"] else path.name)
     metadata = DatasetMetadata(
-        name=name or stored_name or path.stem,
+        name=name or stored["name"] or path.stem,
         env_id=env,
-        source=stored_source or f"d4rl-hdf5:{path}",
-        ref_min_score=stored_min if stored_min is not None else default_min,
-        ref_max_score=stored_max if stored_max is not None else default_max,
-        extra=json.loads(stored_extra) if stored_extra else {},
+        source=stored["source"] or f"d4rl-hdf5:{path}",
+        ref_min_score=stored["ref_min_score"] if stored["ref_min_score"] is not None else default_min,
+        ref_max_score=stored["ref_max_score"] if stored["ref_max_score"] is not None else default_max,
+        extra=json.loads(stored["extra_json"]) if stored["extra_json"] else {},
         # The recorded environment's settings belong to the stored id, not to an id given instead.
-        env_kwargs=json.loads(stored_env_kwargs) if stored_env_kwargs and not env_id else {},
-        max_episode_steps=int(stored_max_steps) if stored_max_steps is not None and not env_id else None,
+        env_kwargs=json.loads(stored["env_kwargs_json"]) if stored["env_kwargs_json"] and not env_id else {},
+        max_episode_steps=(int(stored["max_episode_steps"])
+                           if stored["max_episode_steps"] is not None and not env_id else None),
     )
     try:
         dataset = TrajectoryDataset(**arrays, next_observations=next_observations, metadata=metadata)
