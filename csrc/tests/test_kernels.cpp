@@ -1,41 +1,17 @@
 // C++ tests of drwkv's kernels, run by ctest: the ops are registered with the dispatcher, the forwards match
 // plain scalar loops written from the math in docs/kernels.md, the backwards match central finite
 // differences, results do not depend on the thread count, and bad shapes raise c10::Error instead of crashing.
-// No test framework: each check prints what failed and main() returns the number of failures.
 #include <ATen/ATen.h>
-#include <ATen/Parallel.h>
-#include <ATen/core/dispatch/Dispatcher.h>
 
 #include <cmath>
-#include <cstdio>
-#include <functional>
 #include <string>
-#include <vector>
 
+#include "tests/kernel_checks.h"
 #include "wkv4/wkv4.h"
 
 namespace {
 
-int failures = 0;
-
-void expect(bool ok, const std::string& what) {
-  std::printf("%s  %s\n", ok ? "ok  " : "FAIL", what.c_str());
-  if (!ok) ++failures;
-}
-
-std::string sci(double x) {
-  char text[32];
-  std::snprintf(text, sizeof text, "%.1e", x);
-  return text;
-}
-
-double max_abs_diff(const at::Tensor& a, const at::Tensor& b) {
-  return (a.to(at::kDouble) - b.to(at::kDouble)).abs().max().item<double>();
-}
-
-using Tensors = std::vector<at::Tensor>;
-using Forward = std::function<Tensors(const Tensors&)>;                      // inputs -> {y, state}
-using Backward = std::function<Tensors(const Tensors&, const at::Tensor&, const at::Tensor&)>;  // -> grads
+using namespace kernel_checks;
 
 // ---------------------------------------------------------------------------------------------------
 // Scalar references, written independently of the kernels (double precision, one element at a time)
@@ -116,97 +92,22 @@ Tensors matrix_inputs(int64_t B, int64_t T, int64_t H, int64_t N, bool w_per_tok
           w, at::randn({H, N}, opt), at::randn({B, H, N, N}, opt)};
 }
 
-Tensors call_forward(const char* name, const Tensors& in) {
-  const auto op = c10::Dispatcher::singleton().findSchemaOrThrow(name, "");
-  std::vector<c10::IValue> stack(in.begin(), in.end());
-  op.callBoxed(&stack);
-  Tensors out;
-  for (auto& value : stack) out.push_back(value.toTensor());
-  return out;
-}
-
-Tensors call_backward(const char* name, const Tensors& in, const at::Tensor& gy, const at::Tensor& gs) {
-  Tensors all = in;
-  all.push_back(gy);
-  all.push_back(gs);
-  return call_forward(name, all);
-}
-
-// ---------------------------------------------------------------------------------------------------
-// Checks
-// ---------------------------------------------------------------------------------------------------
-void check_forward(const std::string& what, const Forward& op, const Forward& loops, const Tensors& in, double tol) {
-  const Tensors got = op(in), want = loops(in);
-  const double ey = max_abs_diff(got[0], want[0]), es = max_abs_diff(got[1], want[1]);
-  expect(ey <= tol && es <= tol, what + " (max |dy| = " + sci(ey) + ", |dstate| = " + sci(es) + ")");
-}
-
-// The loss is sum(gy * y) + sum(gs * state); a few coordinates of every input by central differences.
-void check_backward(const std::string& what, const Forward& op, const Backward& backward, Tensors in) {
-  const Tensors out = op(in);
-  const at::Tensor gy = at::randn_like(out[0]), gs = at::randn_like(out[1]);
-  const Tensors grads = backward(in, gy, gs);
-  auto loss = [&](const Tensors& x) {
-    const Tensors o = op(x);
-    return (o[0] * gy).sum().item<double>() + (o[1] * gs).sum().item<double>();
-  };
-  const double eps = 1e-6;
-  double worst = 0;
-  for (size_t i = 0; i < in.size(); ++i) {
-    const int64_t n = in[i].numel();
-    for (int64_t probe = 0; probe < std::min<int64_t>(n, 5); ++probe) {
-      const int64_t j = (probe * 7919) % n;
-      Tensors plus = in, minus = in;
-      plus[i] = in[i].clone();
-      minus[i] = in[i].clone();
-      plus[i].view(-1)[j] += eps;
-      minus[i].view(-1)[j] -= eps;
-      const double numeric = (loss(plus) - loss(minus)) / (2 * eps);
-      const double analytic = grads[i].reshape(-1)[j].item<double>();
-      worst = std::max(worst, std::abs(numeric - analytic) / std::max(1.0, std::abs(numeric)));
-    }
-  }
-  expect(worst < 1e-6, what + " (worst relative error " + sci(worst) + ")");
-}
-
-void check_thread_count_independence() {
-  const Tensors in = wkv4_inputs(8, 50, 150, at::kFloat);
-  const at::Tensor gy = at::randn({8, 50, 150}), gs = at::randn({8, 3, 150});
-  std::vector<Tensors> runs;
-  for (int threads : {1, 2}) {
-    at::set_num_threads(threads);
-    Tensors r = call_forward("drwkv::wkv4_forward", in);
-    for (auto& g : call_backward("drwkv::wkv4_backward", in, gy, gs)) r.push_back(g);
-    runs.push_back(r);
-  }
-  bool equal = true;
-  for (size_t i = 0; i < runs[0].size(); ++i) equal = equal && at::equal(runs[0][i], runs[1][i]);
-  expect(equal, "wkv4 forward and backward bitwise equal with 1 and 2 threads");
-}
-
-void check_rejects(const std::string& what, const std::function<void()>& call) {
-  try {
-    call();
-    expect(false, what + ": no error raised");
-  } catch (const c10::Error& error) {
-    const std::string message = error.what_without_backtrace();
-    expect(message.find("wkv") != std::string::npos, what + " raises: " + message.substr(0, message.find('\n')));
-  }
-}
+// The kernels' messages name their op ("wkv4: ...", "wkv6: ...").
+bool names_a_wkv_op(const std::string& line) { return line.find("wkv") != std::string::npos; }
 
 }  // namespace
 
 int main() {
   at::manual_seed(0);
-  const Forward wkv4 = [](const Tensors& in) { return call_forward("drwkv::wkv4_forward", in); };
+  const Forward wkv4 = [](const Tensors& in) { return call_op("drwkv::wkv4_forward", in); };
   const Backward wkv4_bwd = [](const Tensors& in, const at::Tensor& gy, const at::Tensor& gs) {
     return call_backward("drwkv::wkv4_backward", in, gy, gs);
   };
-  const Forward wkv5 = [](const Tensors& in) { return call_forward("drwkv::wkv5_forward", in); };
+  const Forward wkv5 = [](const Tensors& in) { return call_op("drwkv::wkv5_forward", in); };
   const Backward wkv5_bwd = [](const Tensors& in, const at::Tensor& gy, const at::Tensor& gs) {
     return call_backward("drwkv::wkv5_backward", in, gy, gs);
   };
-  const Forward wkv6 = [](const Tensors& in) { return call_forward("drwkv::wkv6_forward", in); };
+  const Forward wkv6 = [](const Tensors& in) { return call_op("drwkv::wkv6_forward", in); };
   const Backward wkv6_bwd = [](const Tensors& in, const at::Tensor& gy, const at::Tensor& gs) {
     return call_backward("drwkv::wkv6_backward", in, gy, gs);
   };
@@ -236,22 +137,30 @@ int main() {
   check_backward("wkv6 backward float64 vs finite differences", wkv6, wkv6_bwd,
                  matrix_inputs(2, 5, 2, 3, true, at::kDouble));
 
-  check_thread_count_independence();
+  {
+    const Tensors in = wkv4_inputs(8, 50, 150, at::kFloat);
+    const at::Tensor gy = at::randn({8, 50, 150}), gs = at::randn({8, 3, 150});
+    check_thread_count_independence("wkv4", wkv4, wkv4_bwd, in, gy, gs);
+  }
 
   {
     const Tensors in = wkv4_inputs(2, 4, 3, at::kFloat);
-    check_rejects("wkv4 with a 2-d k", [&] { wkv4({in[0][0], in[1], in[2], in[3], in[4]}); });
-    check_rejects("wkv4 with a (B,2,C) state", [&] { wkv4({in[0], in[1], in[2], in[3], in[4].narrow(1, 0, 2)}); });
-    check_rejects("wkv4 with mixed dtypes", [&] { wkv4({in[0], in[1].to(at::kDouble), in[2], in[3], in[4]}); });
+    check_rejects("wkv4 with a 2-d k", [&] { wkv4({in[0][0], in[1], in[2], in[3], in[4]}); }, names_a_wkv_op);
+    check_rejects("wkv4 with a (B,2,C) state", [&] { wkv4({in[0], in[1], in[2], in[3], in[4].narrow(1, 0, 2)}); },
+                  names_a_wkv_op);
+    check_rejects("wkv4 with mixed dtypes", [&] { wkv4({in[0], in[1].to(at::kDouble), in[2], in[3], in[4]}); },
+                  names_a_wkv_op);
     const Tensors m = matrix_inputs(1, 3, 2, 4, true, at::kFloat);
-    check_rejects("wkv6 with a (H,N) w", [&] { wkv6({m[0], m[1], m[2], m[4], m[4], m[5]}); });
-    check_rejects("wkv5 with int tensors", [&] {
-      Tensors ints = matrix_inputs(1, 3, 2, 4, false, at::kFloat);
-      for (auto& t : ints) t = t.to(at::kInt);
-      wkv5(ints);
-    });
+    check_rejects("wkv6 with a (H,N) w", [&] { wkv6({m[0], m[1], m[2], m[4], m[4], m[5]}); }, names_a_wkv_op);
+    check_rejects(
+        "wkv5 with int tensors",
+        [&] {
+          Tensors ints = matrix_inputs(1, 3, 2, 4, false, at::kFloat);
+          for (auto& t : ints) t = t.to(at::kInt);
+          wkv5(ints);
+        },
+        names_a_wkv_op);
   }
 
-  std::printf("%d failure(s)\n", failures);
-  return failures == 0 ? 0 : 1;
+  return report();
 }
