@@ -1,7 +1,10 @@
-// SIMD vectors for the kernels' register-blocked loops (the WKV5/WKV6 pair scans, the fused step's matmul).
+// SIMD vectors for the kernels' register-blocked loops (the WKV5/WKV6 pair scans, the fused step's matmul),
+// and the vector width WKV7's own lanes (wkv7/kernel.h) are sized by.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
+#include <utility>
 
 namespace drwkv {
 

@@ -13,6 +13,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "common/simd.h"
 #include "wkv7/kernel.h"
 
 namespace drwkv {
@@ -22,14 +23,6 @@ constexpr const char* kOp = "wkv7";
 // Below this many state-element updates a call runs on the calling thread: the recurrent inference
 // step (T = 1) must not pay for starting an OpenMP region.
 constexpr int64_t kParallelWork = int64_t(1) << 16;
-
-#if defined(__AVX512F__)
-constexpr int kVecBytes = 64;
-#elif defined(__AVX__)
-constexpr int kVecBytes = 32;
-#else
-constexpr int kVecBytes = 16;
-#endif
 
 void check_tensor(const char* name, const at::Tensor& t, const at::Tensor& ref, at::IntArrayRef shape,
                   const char* layout) {
