@@ -20,8 +20,24 @@ class Packer {
   Packer(at::TensorList params, const Dims& d, const Layout& l, T* dst) : params_(params), d_(d), l_(l), dst_(dst) {}
 
   void run() {
+    embedding_and_head();
+    for (size_t i = 0; i < l_.layers.size(); ++i) {
+      const LayerLayout& y = l_.layers[i];
+      copy(take("ln1.weight", {d_.C}), y.ln1_w);
+      copy(take("ln1.bias", {d_.C}), y.ln1_b);
+      if (d_.version == 7)
+        time_mix7(y, i == 0);
+      else
+        time_mix456(y);
+      channel_mix(y);
+    }
+    TORCH_CHECK_VALUE(next_ == params_.size(), "rwkv_pack: got ", params_.size(), " parameters, expected ", next_);
+  }
+
+ private:
+  // Embedding: return_proj, state_proj, action_proj (Linear: weight (out, in)), timestep table, LayerNorm.
+  void embedding_and_head() {
     const int64_t C = d_.C;
-    // Embedding: return_proj, state_proj, action_proj (Linear: weight (out, in)), timestep table, LayerNorm.
     copy(take("embedding.return_proj.weight", {C, 1}), l_.ret_w);
     copy(take("embedding.return_proj.bias", {C}), l_.ret_b);
     linear(take("embedding.state_proj.weight", {C, d_.S}), l_.state_in);
@@ -35,49 +51,73 @@ class Packer {
     copy(take("head.norm.bias", {C}), l_.head_b);
     linear(take("head.proj.weight", {d_.A, C}), l_.head);
     copy(take("head.proj.bias", {d_.A}), l_.out_b);
-    const int64_t H = d_.H, N = d_.N, R = d_.R;
-    for (const LayerLayout& y : l_.layers) {
-      copy(take("ln1.weight", {C}), y.ln1_w);
-      copy(take("ln1.bias", {C}), y.ln1_b);
-      if (d_.version == 4) {
-        copy(take("att.mix", {3, 1, C}), y.mix);
-        copy(take("att.time_decay", {C}), y.decay);
-        copy(take("att.time_first", {C}), y.first);
-        stacked(take("att.kvr.weight", {3, C, C}), y.proj, 3);
-        linear(take("att.output.weight", {C, C}), y.out);
-      } else if (d_.version == 5) {
-        copy(take("att.mix", {4, 1, C}), y.mix);
-        copy(take("att.time_decay", {H, N}), y.decay);
-        copy(take("att.time_first", {H, N}), y.first);
-        stacked(take("att.rkvg.weight", {4, C, C}), y.proj, 4);
-        copy(take("att.ln_x.weight", {C}), y.lnx_w);
-        copy(take("att.ln_x.bias", {C}), y.lnx_b);
-        linear(take("att.output.weight", {C, C}), y.out);
-      } else {
-        copy(take("att.mix_x", {C}), y.mix_x);
-        copy(take("att.mix", {5, 1, C}), y.mix);
-        plain(take("att.mix_w1", {C, 5 * R}), y.lora_a);
-        stacked(take("att.mix_w2", {5, R, C}), y.lora_b, 5);
-        copy(take("att.time_decay", {C}), y.decay);
-        plain(take("att.decay_w1", {C, d_.D}), y.decay_a);
-        plain(take("att.decay_w2", {d_.D, C}), y.decay_b);
-        copy(take("att.time_first", {H, N}), y.first);
-        stacked(take("att.rkvg.weight", {4, C, C}), y.proj, 4);
-        copy(take("att.ln_x.weight", {C}), y.lnx_w);
-        copy(take("att.ln_x.bias", {C}), y.lnx_b);
-        linear(take("att.output.weight", {C, C}), y.out);
-      }
-      copy(take("ln2.weight", {C}), y.ln2_w);
-      copy(take("ln2.bias", {C}), y.ln2_b);
-      copy(take("ffn.mix", {2, 1, C}), y.ffn_mix);
-      linear(take("ffn.key.weight", {d_.F, C}), y.ffn_key);
-      linear(take("ffn.value.weight", {C, d_.F}), y.ffn_value);
-      linear(take("ffn.receptance.weight", {C, C}), y.ffn_rec);
-    }
-    TORCH_CHECK_VALUE(next_ == params_.size(), "rwkv_pack: got ", params_.size(), " parameters, expected ", next_);
   }
 
- private:
+  void time_mix456(const LayerLayout& y) {
+    const int64_t C = d_.C, H = d_.H, N = d_.N, R = d_.R;
+    if (d_.version == 4) {
+      copy(take("att.mix", {3, 1, C}), y.mix);
+      copy(take("att.time_decay", {C}), y.decay);
+      copy(take("att.time_first", {C}), y.first);
+      stacked(take("att.kvr.weight", {3, C, C}), y.proj, 3);
+      linear(take("att.output.weight", {C, C}), y.out);
+      return;
+    }
+    if (d_.version == 5) {
+      copy(take("att.mix", {4, 1, C}), y.mix);
+      copy(take("att.time_decay", {H, N}), y.decay);
+    } else {
+      copy(take("att.mix_x", {C}), y.mix_x);
+      copy(take("att.mix", {5, 1, C}), y.mix);
+      plain(take("att.mix_w1", {C, 5 * R}), y.lora_a);
+      stacked(take("att.mix_w2", {5, R, C}), y.lora_b, 5);
+      copy(take("att.time_decay", {C}), y.decay);
+      plain(take("att.decay_w1", {C, d_.D}), y.decay_a);
+      plain(take("att.decay_w2", {d_.D, C}), y.decay_b);
+    }
+    copy(take("att.time_first", {H, N}), y.first);
+    stacked(take("att.rkvg.weight", {4, C, C}), y.proj, 4);
+    copy(take("att.ln_x.weight", {C}), y.lnx_w);
+    copy(take("att.ln_x.bias", {C}), y.lnx_b);
+    linear(take("att.output.weight", {C, C}), y.out);
+  }
+
+  // x070 (drwkv/models/rwkv7.py): the low-rank maps are (in, out) Parameters, the output too.
+  void time_mix7(const LayerLayout& y, bool first_layer) {
+    const int64_t C = d_.C;
+    copy(take("att.mix", {6, 1, C}), y.mix);
+    copy(take("att.w0", {C}), y.decay);
+    plain(take("att.w1", {C, d_.D}), y.decay_a);
+    plain(take("att.w2", {d_.D, C}), y.decay_b);
+    copy(take("att.a0", {C}), y.iclr0);
+    plain(take("att.a1", {C, d_.iclr_rank}), y.iclr_a);
+    plain(take("att.a2", {d_.iclr_rank, C}), y.iclr_b);
+    if (!first_layer) {
+      copy(take("att.v0", {C}), y.value0);
+      plain(take("att.v1", {C, d_.value_rank}), y.value_a);
+      plain(take("att.v2", {d_.value_rank, C}), y.value_b);
+    }
+    plain(take("att.g1", {C, d_.gate_rank}), y.gate_a);
+    plain(take("att.g2", {d_.gate_rank, C}), y.gate_b);
+    copy(take("att.k_k", {C}), y.k_k);
+    copy(take("att.k_a", {C}), y.k_a);
+    copy(take("att.r_k", {d_.H, d_.N}), y.r_k);
+    stacked(take("att.rkv.weight", {3, C, C}), y.proj, 3);
+    copy(take("att.ln_x.weight", {C}), y.lnx_w);
+    copy(take("att.ln_x.bias", {C}), y.lnx_b);
+    plain(take("att.output", {C, C}), y.out);
+  }
+
+  void channel_mix(const LayerLayout& y) {
+    const int64_t C = d_.C;
+    copy(take("ln2.weight", {C}), y.ln2_w);
+    copy(take("ln2.bias", {C}), y.ln2_b);
+    copy(take("ffn.mix", {d_.n_ffn_mix(), 1, C}), y.ffn_mix);
+    linear(take("ffn.key.weight", {d_.F, C}), y.ffn_key);
+    linear(take("ffn.value.weight", {C, d_.F}), y.ffn_value);
+    if (d_.version != 7) linear(take("ffn.receptance.weight", {C, C}), y.ffn_rec);
+  }
+
   at::Tensor take(const char* name, std::vector<int64_t> shape) {
     TORCH_CHECK_VALUE(next_ < params_.size(), "rwkv_pack: too few parameters (", params_.size(), ") for ", name);
     const at::Tensor& t = params_[next_];

@@ -1,5 +1,5 @@
 // Declarations of the fused recurrent step of a Decision-RWKV policy (csrc/rwkv_step/): one call per
-// action runs the trajectory embedding, every RWKV block (v4, v5 or v6) and the action head.
+// action runs the trajectory embedding, every RWKV block (v4, v5, v6 or v7) and the action head.
 #pragma once
 #include <ATen/ATen.h>
 #include <optional>
@@ -9,7 +9,8 @@ namespace drwkv {
 
 // Packs a model's parameters (in the order drwkv/ops/rwkv_step/op.py lists them) into one byte buffer laid
 // out for rwkv_step. dims = (version, layers, embed C, heads H, head size N, channel-mix hidden F, mix
-// LoRA rank R, decay LoRA rank D, state dim S, action dim A, timestep table rows E); scalars = (max_action,
+// LoRA rank R, decay LoRA rank D, state dim S, action dim A, timestep table rows E, then v7's low-rank
+// sizes of a, g and the value residual); scalars = (max_action,
 // embedding LayerNorm eps, head LayerNorm eps, then per layer ln1 eps, ln2 eps, GroupNorm eps).
 at::Tensor rwkv_pack(at::TensorList params, c10::IntArrayRef dims, c10::ArrayRef<double> scalars);
 

@@ -2,9 +2,9 @@
 //
 // At batch 1 an action is three tokens (a_{t-1}, R_t, s_t) through a few 128-wide layers: a few MFLOP,
 // tens of microseconds of arithmetic. Run as ~30 PyTorch ops per layer it costs a millisecond, nearly all
-// of it per-op dispatch. Here the embedding, every block's token shift, time mix (WKV4, or WKV5/6 with
-// GroupNorm and gate), channel mix, and the action head run in one C++ call on raw pointers, with the
-// recurrent state updated in place.
+// of it per-op dispatch. Here the embedding, every block's token shift, time mix (WKV4; WKV5/6 with
+// GroupNorm and gate; v7's x070 mix with its low-rank maps, value residual and WKV7), channel mix, and the
+// action head run in one C++ call on raw pointers, with the recurrent state updated in place.
 //
 // Weights are packed once (rwkv_pack) into one buffer: every matrix as (in, out), split into column blocks
 // of 8 SIMD vectors stored one after another, so the matmul kernel streams each block row by row while the
@@ -35,6 +35,7 @@
 #include "rwkv_step/rwkv_step.h"
 #include "wkv4/wkv4.h"
 #include "wkv6/kernel.h"
+#include "wkv7/kernel.h"
 
 namespace drwkv {
 namespace fused_step {
@@ -123,7 +124,7 @@ template <typename T>
 struct LayerState {
   T* att;  // (B, C), row stride att_ld: the time mix's last input
   int64_t att_ld;
-  T* wkv;  // v4 (B, 3, C); v5/v6 (B, H, N, N)
+  T* wkv;  // v4 (B, 3, C); v5/v6/v7 (B, H, N, N)
   T* ffn;  // (B, C), row stride ffn_ld: the channel mix's last input
   int64_t ffn_ld;
 };
@@ -146,18 +147,21 @@ class Step {
   void run(const StepInputs<T>& in, std::vector<LayerState<T>>& state, T* out) {
     const int64_t B = in.B, Tn = in.Tn, M = B * Tn, C = d_.C;
     thread_local Scratch<T> scratch;
-    const int64_t wide = std::max<int64_t>({d_.F, 5 * d_.R, d_.D, C});
-    scratch.reserve(13 * padded<T>(M * C) + 2 * padded<T>(M * wide) + 2 * padded<T>(d_.N));
+    const int64_t wide = std::max<int64_t>({d_.F, 5 * d_.R, d_.D, d_.iclr_rank, d_.gate_rank, d_.value_rank, C});
+    const int64_t pair = std::max(2 * padded<T>(d_.N), wkv7::forward_scratch(d_.N));
+    scratch.reserve(15 * padded<T>(M * C) + 2 * padded<T>(M * wide) + padded<T>(pair));
     x_ = scratch.carve(M * C);
     xa_ = scratch.carve(M * C);
     for (auto& p : mixed_) p = scratch.carve(M * C);
     for (auto& p : proj_) p = scratch.carve(M * C);
     y_ = scratch.carve(M * C);
     tmp_ = scratch.carve(M * C);
+    v_first_ = scratch.carve(M * C);
     wide_ = scratch.carve(M * wide);
     wide2_ = scratch.carve(M * wide);
-    ew_ = scratch.carve(d_.N);
-    decay_ = scratch.carve(d_.N);
+    pair_ = scratch.carve(pair);
+    ew_ = pair_;
+    decay_ = pair_ + padded<T>(d_.N);
     B_ = B;
     Tn_ = Tn;
     embed(in);
@@ -167,6 +171,8 @@ class Step {
       for (int64_t m = 0; m < M; ++m) normalise(x_ + m * C, C, P_ + y.ln1_w, P_ + y.ln1_b, eps[0], xa_ + m * C);
       if (d_.version == 4)
         time_mix4(y, state[i]);
+      else if (d_.version == 7)
+        time_mix7(y, state[i], eps[2], i == 0);
       else
         time_mix56(y, state[i], eps[2]);
       channel_mix(y, state[i], eps[1], i == d_.L - 1);
@@ -236,8 +242,18 @@ class Step {
     add_output(y, y_);
   }
 
+  // GroupNorm over each head of each token of y_, in place.
+  void group_norm_heads(const LayerLayout& y, T eps) {
+    const int64_t C = d_.C, H = d_.H, N = d_.N;
+    for (int64_t m = 0; m < B_ * Tn_; ++m)
+      for (int64_t h = 0; h < H; ++h) {
+        const int64_t o = m * C + h * N;
+        normalise(y_ + o, N, P_ + y.lnx_w + h * N, P_ + y.lnx_b + h * N, eps, y_ + o);
+      }
+  }
+
   void time_mix56(const LayerLayout& y, LayerState<T>& s, T gn_eps) {
-    const int64_t M = B_ * Tn_, C = d_.C, H = d_.H, N = d_.N;
+    const int64_t M = B_ * Tn_, C = d_.C;
     const T* w = P_ + y.decay;  // v5: (H, N) for every token; v6: per token, computed below
     if (d_.version == 5) {
       mix_inputs(P_ + y.mix, 4, s, mixed_);
@@ -271,13 +287,9 @@ class Step {
     keep_last(xa_, s.att, s.att_ld);
     for (int j = 0; j < 4; ++j) matmul(rkvg[j], C, M, y.proj[j], P_, proj_[j], C);
     wkv(s, w, P_ + y.first);
-    // GroupNorm over each head of each token, then the SiLU gate.
+    group_norm_heads(y, gn_eps);
+    // The SiLU gate.
     T* g = proj_[3];
-    for (int64_t m = 0; m < M; ++m)
-      for (int64_t h = 0; h < H; ++h) {
-        const int64_t o = m * C + h * N;
-        normalise(y_ + o, N, P_ + y.lnx_w + h * N, P_ + y.lnx_b + h * N, gn_eps, y_ + o);
-      }
     std::copy(g, g + M * C, wide2_);
     sigmoid_in_place(wide2_, M * C);
     for (int64_t i = 0; i < M * C; ++i) y_[i] *= g[i] * wide2_[i];
@@ -312,10 +324,123 @@ class Step {
     });
   }
 
-  // sigmoid(r(xr)) * value(relu(key(xk))^2), added to x; in the last layer only at each batch element's last
-  // token (the state token whose action is read; the channel mix is token-local).
+  // x070's time mix (drwkv/models/rwkv7.py: TimeMix7). Each mixed input's buffer is reused once it has
+  // been read: xw's takes w, xv's the value-residual gate, xa's a, xg's g, and xr's and xk's the WKV7
+  // vectors -kk and kk * a.
+  void time_mix7(const LayerLayout& y, LayerState<T>& s, T gn_eps, bool first_layer) {
+    const int64_t M = B_ * Tn_, C = d_.C;
+    mix_inputs(P_ + y.mix, 6, s, mixed_);  // r, w, k, v, a, g
+    keep_last(xa_, s.att, s.att_ld);
+    T *xr = mixed_[0], *xw = mixed_[1], *xk = mixed_[2], *xv = mixed_[3], *xa = mixed_[4], *xg = mixed_[5];
+    T *r = proj_[0], *k = proj_[1], *v = proj_[2];
+    const T* inputs[3] = {xr, xk, xv};
+    for (int j = 0; j < 3; ++j) matmul(inputs[j], C, M, y.proj[j], P_, proj_[j], C);
+    // w = -softplus(-(w0 + tanh(xw W1) W2)) - 0.5 (softplus with torch's threshold of 20).
+    low_rank(xw, y.decay_a, y.decay_b, tanh_in_place<T>, xw);
+    add_rows(xw, P_ + y.decay);
+    for (int64_t i = 0; i < M * C; ++i) {
+      const T z = -xw[i];
+      xw[i] = -(z > T(20) ? z : std::log1p(std::exp(z))) - T(0.5);
+    }
+    if (first_layer) {
+      std::copy(v, v + M * C, v_first_);
+    } else {  // v += (v_first - v) * sigmoid(v0 + xv V1 V2)
+      low_rank(xv, y.value_a, y.value_b, no_activation, xv);
+      add_rows(xv, P_ + y.value0);
+      sigmoid_in_place(xv, M * C);
+      for (int64_t i = 0; i < M * C; ++i) v[i] = v[i] + (v_first_[i] - v[i]) * xv[i];
+    }
+    low_rank(xa, y.iclr_a, y.iclr_b, no_activation, xa);  // a = sigmoid(a0 + xa A1 A2)
+    add_rows(xa, P_ + y.iclr0);
+    sigmoid_in_place(xa, M * C);
+    low_rank(xg, y.gate_a, y.gate_b, sigmoid_in_place<T>, xg);  // g = sigmoid(xg G1) G2
+    keys7(y, xa, xr, xk);
+    wkv7_scan(s, xw, xr, xk);
+    group_norm_heads(y, gn_eps);
+    // ((y + (r . k . r_k) v) * g) per head, then the output projection.
+    const int64_t H = d_.H, N = d_.N;
+    const T* r_k = P_ + y.r_k;
+    for (int64_t m = 0; m < M; ++m)
+      for (int64_t h = 0; h < H; ++h) {
+        const int64_t o = m * C + h * N;
+        T bonus = 0;
+        for (int64_t i = 0; i < N; ++i) bonus += r[o + i] * k[o + i] * r_k[h * N + i];
+        for (int64_t j = 0; j < N; ++j) y_[o + j] = (y_[o + j] + bonus * v[o + j]) * xg[o + j];
+      }
+    add_output(y, y_);
+  }
+
+  static void no_activation(T*, int64_t) {}
+
+  // out = act(x first) second for M rows: x (M, C), first (C, rank), second (rank, C); out may be x.
+  template <typename Act>
+  void low_rank(const T* x, const Mat& first, const Mat& second, Act act, T* out) {
+    const int64_t M = B_ * Tn_;
+    matmul(x, d_.C, M, first, P_, wide_, first.N);
+    act(wide_, M * first.N);
+    matmul(wide_, first.N, M, second, P_, out, d_.C);
+  }
+
+  // rows (M, C) += bias (C) on every row.
+  void add_rows(T* rows, const T* bias) {
+    const int64_t C = d_.C;
+    for (int64_t m = 0; m < B_ * Tn_; ++m)
+      for (int64_t c = 0; c < C; ++c) rows[m * C + c] += bias[c];
+  }
+
+  // The removal key kk = normalise_per_head(k * k_k) (F.normalize: divided by max(norm, 1e-12)), written as
+  // the WKV7 vectors remove = -kk and write = kk * a; then k <- k * (1 + (a - 1) * k_a).
+  void keys7(const LayerLayout& y, const T* a, T* remove, T* write) {
+    const int64_t C = d_.C, H = d_.H, N = d_.N;
+    T* k = proj_[1];
+    const T *k_k = P_ + y.k_k, *k_a = P_ + y.k_a;
+    for (int64_t m = 0; m < B_ * Tn_; ++m)
+      for (int64_t h = 0; h < H; ++h) {
+        const int64_t o = m * C + h * N;
+        T sq = 0;
+        for (int64_t i = 0; i < N; ++i) {
+          const T kk = k[o + i] * k_k[h * N + i];
+          sq += kk * kk;
+        }
+        const T norm = std::max(std::sqrt(sq), T(1e-12));
+        for (int64_t i = 0; i < N; ++i) {
+          const int64_t c = o + i;
+          const T kk = k[c] * k_k[h * N + i] / norm;
+          remove[c] = -kk;
+          write[c] = kk * a[c];
+          k[c] = k[c] * (T(1) + (a[c] - T(1)) * k_a[h * N + i]);
+        }
+      }
+  }
+
+  // WKV7 over every (batch, head) pair of r, k, v (proj_[0..2]) into y_, the state updated in place.
+  void wkv7_scan(LayerState<T>& s, const T* w, const T* remove, const T* write) {
+    const int64_t H = d_.H, N = d_.N;
+    const wkv7::Inputs<T> in{B_, Tn_, H, N, proj_[0], w, proj_[1], proj_[2], remove, write, nullptr};
+    wkv7::dispatch_head_size<T>(N, [&](auto lanes, auto nv) {
+      using V = decltype(lanes);
+      constexpr int NV = decltype(nv)::value;
+      auto pair = [&](int64_t p, T* scratch) {
+        wkv7::forward_pair<T, V, NV>(in, p / H, p % H, y_, s.wkv + p * N * N, scratch);
+      };
+      const int64_t pairs = B_ * H;
+      if (pairs == 1 || pairs * Tn_ * N * N < (int64_t(1) << 16) || at::get_num_threads() == 1) {
+        for (int64_t p = 0; p < pairs; ++p) pair(p, pair_);
+      } else {
+        at::parallel_for(0, pairs, 1, [&](int64_t p0, int64_t p1) {
+          AlignedBuffer<T> buf(wkv7::forward_scratch(N));
+          for (int64_t p = p0; p < p1; ++p) pair(p, buf.data());
+        });
+      }
+    });
+  }
+
+  // sigmoid(r(xr)) * value(relu(key(xk))^2) (v7: value(relu(key(xk))^2), no receptance), added to x; in
+  // the last layer only at each batch element's last token (the state token whose action is read; the
+  // channel mix is token-local).
   void channel_mix(const LayerLayout& y, LayerState<T>& s, T eps, bool last_layer) {
     const int64_t M = B_ * Tn_, C = d_.C, F = d_.F;
+    const bool gated = d_.version != 7;
     for (int64_t m = 0; m < M; ++m) normalise(x_ + m * C, C, P_ + y.ln2_w, P_ + y.ln2_b, eps, xa_ + m * C);
     const int64_t Q = last_layer ? B_ : M;
     auto row = [&](int64_t q) { return last_layer ? q * Tn_ + Tn_ - 1 : q; };
@@ -324,7 +449,7 @@ class Step {
       const int64_t m = row(q);
       const T* prev = before(xa_, m, Tn_, C, s.ffn, s.ffn_ld);
       lerp(xa_ + m * C, prev, mix, mixed_[0] + q * C, C);
-      lerp(xa_ + m * C, prev, mix + C, mixed_[1] + q * C, C);
+      if (gated) lerp(xa_ + m * C, prev, mix + C, mixed_[1] + q * C, C);
     }
     keep_last(xa_, s.ffn, s.ffn_ld);
     matmul(mixed_[0], C, Q, y.ffn_key, P_, wide_, F);
@@ -333,11 +458,17 @@ class Step {
       wide_[i] = r * r;
     }
     matmul(wide_, F, Q, y.ffn_value, P_, proj_[0], C);
-    matmul(mixed_[1], C, Q, y.ffn_rec, P_, proj_[1], C);
-    sigmoid_in_place(proj_[1], Q * C);
+    if (gated) {
+      matmul(mixed_[1], C, Q, y.ffn_rec, P_, proj_[1], C);
+      sigmoid_in_place(proj_[1], Q * C);
+    }
     for (int64_t q = 0; q < Q; ++q) {
       T* xm = x_ + row(q) * C;
-      for (int64_t c = 0; c < C; ++c) xm[c] += proj_[1][q * C + c] * proj_[0][q * C + c];
+      if (gated) {
+        for (int64_t c = 0; c < C; ++c) xm[c] += proj_[1][q * C + c] * proj_[0][q * C + c];
+      } else {
+        for (int64_t c = 0; c < C; ++c) xm[c] += proj_[0][q * C + c];
+      }
     }
   }
 
@@ -356,8 +487,8 @@ class Step {
   const Layout& l_;
   const T* P_;
   int64_t B_ = 0, Tn_ = 0;
-  T *x_, *xa_, *y_, *tmp_, *wide_, *wide2_, *ew_, *decay_;
-  T* mixed_[5];
+  T *x_, *xa_, *y_, *tmp_, *v_first_, *wide_, *wide2_, *pair_, *ew_, *decay_;
+  T* mixed_[6];
   T* proj_[4];
 };
 

@@ -29,6 +29,8 @@
 #include <utility>
 #include <vector>
 
+#include "common/simd.h"
+
 namespace drwkv {
 namespace wkv7 {
 
@@ -108,6 +110,8 @@ struct Token {
 // pieces of one aligned buffer stay aligned.
 inline int64_t round_up(int64_t n) { return (n + 15) / 16 * 16; }
 
+inline int64_t forward_scratch(int64_t N) { return round_up(N) + 4 * N; }
+
 template <typename scalar_t>
 using ArrayMap = Eigen::Map<Eigen::Array<scalar_t, Eigen::Dynamic, 1>>;
 template <typename scalar_t>
@@ -129,8 +133,25 @@ inline void decay_gradient(const scalar_t* w, scalar_t* dd, int64_t n) {
   g = -g * (wm - wm.exp()).exp();
 }
 
+// Calls f(Lanes type, std::integral_constant<int, NV>) with NV vectors per state row for the head
+// sizes compiled as constants, else one-lane "vectors" and NV = 0 (head size known at run time).
+template <typename scalar_t, typename F>
+void dispatch_head_size(int64_t N, F&& f) {
+  constexpr int L = kVecBytes / int(sizeof(scalar_t));
+  using V = Lanes<scalar_t, L>;
+  using S = Lanes<scalar_t, 1>;
+  switch (N) {
+    case 64: f(V{}, std::integral_constant<int, 64 / L>{}); break;
+    case 32: f(V{}, std::integral_constant<int, 32 / L>{}); break;
+    case 128: f(V{}, std::integral_constant<int, 128 / L>{}); break;
+    case 16: f(V{}, std::integral_constant<int, 16 / L>{}); break;
+    default: f(S{}, std::integral_constant<int, 0>{}); break;
+  }
+}
+
 // Forward scan of pair (bi, h), key-first. S holds the initial state on entry, the final one on exit.
-// scratch: 64-byte aligned, up(N) values for the decays, then 4 * N (rows of the run-time N path).
+// scratch: 64-byte aligned, forward_scratch(N) values: up(N) for the decays, then 4 * N (rows of the
+// run-time N path).
 template <typename scalar_t, typename V, int NV>
 void forward_pair(const Inputs<scalar_t>& in, int64_t bi, int64_t h, scalar_t* __restrict y,
                   scalar_t* __restrict S, scalar_t* scratch) {

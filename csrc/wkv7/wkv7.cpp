@@ -13,7 +13,6 @@
 #include <type_traits>
 #include <vector>
 
-#include "common/simd.h"
 #include "wkv7/kernel.h"
 
 namespace drwkv {
@@ -101,22 +100,6 @@ void for_each_pair(int64_t pairs, int64_t work, int64_t scratch_size, Body body)
   }
 }
 
-// Calls f(Lanes type, std::integral_constant<int, NV>) with NV vectors per state row for the head
-// sizes compiled as constants, else one-lane "vectors" and NV = 0 (head size known at run time).
-template <typename scalar_t, typename F>
-void dispatch_head_size(int64_t N, F&& f) {
-  constexpr int L = kVecBytes / int(sizeof(scalar_t));
-  using V = wkv7::Lanes<scalar_t, L>;
-  using S = wkv7::Lanes<scalar_t, 1>;
-  switch (N) {
-    case 64: f(V{}, std::integral_constant<int, 64 / L>{}); break;
-    case 32: f(V{}, std::integral_constant<int, 32 / L>{}); break;
-    case 128: f(V{}, std::integral_constant<int, 128 / L>{}); break;
-    case 16: f(V{}, std::integral_constant<int, 16 / L>{}); break;
-    default: f(S{}, std::integral_constant<int, 0>{}); break;
-  }
-}
-
 template <typename scalar_t>
 wkv7::Inputs<scalar_t> make_inputs(const std::array<int64_t, 4>& shape, const std::array<at::Tensor, 7>& c) {
   return {shape[0], shape[1], shape[2], shape[3],
@@ -150,10 +133,10 @@ std::tuple<at::Tensor, at::Tensor> wkv7_forward(const at::Tensor& r, const at::T
     const wkv7::Inputs<scalar_t> in = make_inputs<scalar_t>(shape, c);
     scalar_t* yp = y.data_ptr<scalar_t>();
     scalar_t* sp = s_out.data_ptr<scalar_t>();
-    dispatch_head_size<scalar_t>(N, [&](auto lanes, auto nv) {
+    wkv7::dispatch_head_size<scalar_t>(N, [&](auto lanes, auto nv) {
       using V = decltype(lanes);
       constexpr int NV = decltype(nv)::value;
-      for_each_pair<scalar_t>(B * H, B * H * T * N * N, wkv7::round_up(N) + 4 * N, [&](int64_t p, scalar_t* scratch) {
+      for_each_pair<scalar_t>(B * H, B * H * T * N * N, wkv7::forward_scratch(N), [&](int64_t p, scalar_t* scratch) {
         wkv7::forward_pair<scalar_t, V, NV>(in, p / H, p % H, yp, sp + p * N * N, scratch);
       });
     });
@@ -181,7 +164,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
     scalar_t* dsp = ds.data_ptr<scalar_t>();
     const wkv7::Grads<scalar_t> g{dr.data_ptr<scalar_t>(), dw.data_ptr<scalar_t>(), dk.data_ptr<scalar_t>(),
                                   dv.data_ptr<scalar_t>(), da.data_ptr<scalar_t>(), db.data_ptr<scalar_t>()};
-    dispatch_head_size<scalar_t>(N, [&](auto lanes, auto nv) {
+    wkv7::dispatch_head_size<scalar_t>(N, [&](auto lanes, auto nv) {
       using V = decltype(lanes);
       constexpr int NV = decltype(nv)::value;
       const wkv7::ScratchLayout layout(T, N);

@@ -1,7 +1,8 @@
-"""The fused recurrent step (one C++ op per action) equals the Python step: every kind, float64 to 1e-10
-and float32 to 1e-5, over episodes longer than the training context, odd head sizes, several layer counts,
-batches; bitwise the same on any thread count; re-packed when the parameters change; bad input refused
-before the state is touched."""
+"""The fused recurrent step (one C++ op per action) equals the Python step: every kind (v4-v7), float64 to
+1e-10 and float32 to 1e-5, over episodes longer than the training context, odd head sizes, several layer
+counts (v7's value residual needs a second layer), batches, both initialisations; bitwise the same on any
+thread count; re-packed when the parameters change; bad input refused before the state is touched, and
+named."""
 from __future__ import annotations
 
 import copy
@@ -10,10 +11,10 @@ import pytest
 import torch
 
 from drwkv.models import make_model
-from drwkv.ops.rwkv_step import packing_order
+from drwkv.ops.rwkv_step import FusedStep, packing_order
 
 STATE_DIM, ACT_DIM = 5, 3
-RWKV_KINDS = ["drwkv4", "drwkv5", "drwkv6"]
+RWKV_KINDS = ["drwkv4", "drwkv5", "drwkv6", "drwkv7"]
 TOLERANCE = {torch.float64: 1e-10, torch.float32: 1e-5}
 # (embed_dim, head_size, n_layers): the small default, odd head sizes, one and three layers.
 SHAPES = [(32, 16, 2), (40, 5, 3), (21, 7, 1), (24, 3, 2)]
@@ -112,6 +113,15 @@ def test_fused_step_does_not_depend_on_the_thread_count(kind):
 
 
 @pytest.mark.parametrize("kind", RWKV_KINDS)
+def test_published_initialisation_and_max_action_are_followed(kind):
+    model = model_of(kind, n_layers=4, init="published", max_action=2.5)  # layer index act_dim = 3 < 4
+    inputs = episode(batch=2, steps=6, dtype=torch.float64)
+    fused = run(model, inputs, True)[0]
+    assert fused.abs().max() > 1.0  # the head's scale is applied
+    torch.testing.assert_close(fused, run(model, inputs, False)[0], rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("kind", RWKV_KINDS)
 def test_channel_mix_width_is_read_from_the_weights(kind):
     model = model_of(kind, ffn_dim=4 * 32 + 3)  # neither 3.5C nor a whole number of vectors
     inputs = episode(batch=2, steps=6, dtype=torch.float64)
@@ -121,8 +131,9 @@ def test_channel_mix_width_is_read_from_the_weights(kind):
 # ----------------------------------------------------------------------------------------------------
 # Re-packing
 # ----------------------------------------------------------------------------------------------------
-def test_parameters_changed_in_place_are_packed_again():
-    model = model_of("drwkv6")
+@pytest.mark.parametrize("kind", ["drwkv6", "drwkv7"])
+def test_parameters_changed_in_place_are_packed_again(kind):
+    model = model_of(kind)
     inputs = episode(batch=2, steps=5, dtype=torch.float64)
     before, _ = run(model, inputs, fused=True)
     with torch.no_grad():
@@ -170,9 +181,10 @@ def test_fused_step_is_refused_where_it_does_not_apply():
         model.step(model.initial_state(1), rtg[:, 0], states[:, 0], timesteps[:, 0])  # the Python path
 
 
+@pytest.mark.parametrize("kind", ["drwkv6", "drwkv7"])
 @pytest.mark.parametrize("fused", [True, False])
-def test_non_finite_inputs_and_negative_timesteps_raise_before_the_state_changes(fused):
-    model = model_of("drwkv6")
+def test_non_finite_inputs_and_negative_timesteps_raise_before_the_state_changes(fused, kind):
+    model = model_of(kind)
     states, actions, rtg, timesteps = episode(batch=2, steps=3, dtype=torch.float64)
     _, state = run(model, (states[:, :2], actions[:, :2], rtg[:, :2], timesteps[:, :2]), fused)
     saved = [t.clone() for t in flat(state)]
@@ -200,8 +212,9 @@ def test_a_state_from_another_model_raises():
         other.push_action(state, torch.zeros(1, ACT_DIM, dtype=torch.float64))
 
 
-def test_op_rejects_a_state_of_the_wrong_shape():
-    model = model_of("drwkv6")
+@pytest.mark.parametrize("kind", ["drwkv6", "drwkv7"])
+def test_op_rejects_a_state_of_the_wrong_shape(kind):
+    model = model_of(kind)
     states, _, rtg, timesteps = episode(batch=2, steps=1, dtype=torch.float64)
     state = model.initial_state(1)  # batch 1, fed a batch of 2
     with pytest.raises(ValueError, match="must be"):
@@ -215,8 +228,9 @@ def test_packing_order_covers_every_parameter_once():
         assert sorted(n for n, _ in named) == sorted(n for n, _ in model.named_parameters())
 
 
-def test_op_passes_opcheck():
-    model = model_of("drwkv5")
+@pytest.mark.parametrize("kind", ["drwkv5", "drwkv7"])
+def test_op_passes_opcheck(kind):
+    model = model_of(kind)
     states, actions, rtg, timesteps = episode(batch=2, steps=1, dtype=torch.float64)
     state = model.initial_state(2)
     model.step(state, rtg[:, 0], states[:, 0], timesteps[:, 0], fused=True)
@@ -226,11 +240,12 @@ def test_op_passes_opcheck():
                           test_utils=("test_schema", "test_faketensor"))
 
 
+@pytest.mark.parametrize("kind", ["drwkv6", "drwkv7"])
 @pytest.mark.parametrize("corrupt", ["states", "returns_to_go", "timesteps", "actions", "dtype", "pairing"])
-def test_fake_step_refuses_what_the_op_refuses(corrupt):
+def test_fake_step_refuses_what_the_op_refuses(corrupt, kind):
     from torch._subclasses.fake_tensor import FakeTensorMode
 
-    model = model_of("drwkv6")
+    model = model_of(kind)
     states, actions, rtg, timesteps = episode(batch=2, steps=1, dtype=torch.float64)
     state = model.initial_state(2)
     model.step(state, rtg[:, 0], states[:, 0], timesteps[:, 0], fused=True)
@@ -250,3 +265,20 @@ def test_fake_step_refuses_what_the_op_refuses(corrupt):
     with mode, pytest.raises(RuntimeError, match=r"(step|push_action|rwkv_step): "):
         step([fake(p) for p in f.params], fake(f.packed), [fake(s) for s in flat(state)],
              *(fake(inputs[n]) for n in order))
+
+
+@pytest.mark.parametrize("kind", RWKV_KINDS)
+def test_pack_names_a_parameter_of_the_wrong_shape(kind):
+    model = model_of(kind)
+    f = FusedStep(model)
+    names = [n for n, _ in packing_order(model)]
+    bad = max(i for i, n in enumerate(names) if n.endswith("att.ln_x.weight" if kind != "drwkv4" else "att.time_first"))
+    params = list(f.params)
+    params[bad] = params[bad][:-1]
+    short_name = names[bad].split(".", 3)[-1]  # the name within its block, e.g. att.ln_x.weight
+    with pytest.raises(ValueError, match=rf"rwkv_pack: parameter {bad} \({short_name}\) must be"):
+        torch.ops.drwkv.rwkv_pack(params, f.dims, f.scalars)
+    with pytest.raises(ValueError, match="rwkv_pack: got .* parameters, expected"):
+        torch.ops.drwkv.rwkv_pack(f.params + [f.params[-1]], f.dims, f.scalars)
+    with pytest.raises(ValueError, match="version must be 4, 5, 6 or 7"):
+        torch.ops.drwkv.rwkv_pack(f.params, [8, *f.dims[1:]], f.scalars)

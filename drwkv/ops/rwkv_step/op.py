@@ -1,4 +1,4 @@
-"""The fused recurrent step of a Decision-RWKV model: one C++ op per action (``torch.ops.drwkv.rwkv_step``).
+"""The fused recurrent step of a Decision-RWKV model (v4 to v7): one C++ op per action (``torch.ops.drwkv.rwkv_step``).
 
 The Python step runs about 30 small PyTorch ops per layer, and at batch 1 nearly all of its time is per-op
 dispatch. The op (csrc/rwkv_step/) runs the whole action - the embedding of a_{t-1}, R_t and s_t,
@@ -35,9 +35,15 @@ _TIME_MIX = {
     "drwkv6": ("att.mix_x", "att.mix", "att.mix_w1", "att.mix_w2", "att.time_decay", "att.decay_w1",
                "att.decay_w2", "att.time_first", "att.rkvg.weight", "att.ln_x.weight", "att.ln_x.bias",
                "att.output.weight"),
+    # x070: the value residual (v0, v1, v2) exists from layer 1 on; csrc/rwkv_step/pack.cpp reads the same order.
+    "drwkv7": ("att.mix", "att.w0", "att.w1", "att.w2", "att.a0", "att.a1", "att.a2", "att.v0", "att.v1", "att.v2",
+               "att.g1", "att.g2", "att.k_k", "att.k_a", "att.r_k", "att.rkv.weight", "att.ln_x.weight",
+               "att.ln_x.bias", "att.output"),
 }
+_VALUE_RESIDUAL = ("att.v0", "att.v1", "att.v2")
 _CHANNEL_MIX = ("ln2.weight", "ln2.bias", "ffn.mix", "ffn.key.weight", "ffn.value.weight", "ffn.receptance.weight")
-_VERSIONS = {"drwkv4": 4, "drwkv5": 5, "drwkv6": 6}
+_CHANNEL_MIX7 = _CHANNEL_MIX[:-1]  # x070's channel mix has no receptance gate
+_VERSIONS = {"drwkv4": 4, "drwkv5": 5, "drwkv6": 6, "drwkv7": 7}
 
 _pack = kernel("rwkv_pack")
 _step = kernel("rwkv_step")
@@ -77,7 +83,11 @@ def packing_order(model) -> list[tuple[str, nn.Parameter]]:
     named = [(f"embedding.{n}", model.embedding.get_parameter(n)) for n in _EMBEDDING]
     named += [(f"head.{n}", model.head.get_parameter(n)) for n in _HEAD]
     for i, block in enumerate(model.backbone.blocks):
-        for n in ("ln1.weight", "ln1.bias", *_TIME_MIX[kind], *_CHANNEL_MIX):
+        time_mix = _TIME_MIX[kind]
+        if kind == "drwkv7" and i == 0:
+            time_mix = tuple(n for n in time_mix if n not in _VALUE_RESIDUAL)
+        channel_mix = _CHANNEL_MIX7 if kind == "drwkv7" else _CHANNEL_MIX
+        for n in ("ln1.weight", "ln1.bias", *time_mix, *channel_mix):
             named.append((f"backbone.blocks.{i}.{n}", block.get_parameter(n)))
     return named
 
@@ -97,6 +107,19 @@ def fused_step_unavailable(model) -> str | None:
     return None
 
 
+def _low_rank_sizes(config, blocks) -> dict[str, int]:
+    """The ranks of the low-rank maps (0 where a kind has none): v6's mix and decay from the config; v7's
+    decay (w), a, g and value residual (none in a 1-layer model) from the weights."""
+    sizes = dict.fromkeys(("mix", "decay", "iclr", "gate", "value"), 0)
+    if config.kind == "drwkv6":
+        sizes.update(mix=config.mix_lora_rank, decay=config.decay_lora_rank)
+    elif config.kind == "drwkv7":
+        att = blocks[0].att
+        sizes.update(decay=att.w1.shape[1], iclr=att.a1.shape[1], gate=att.g1.shape[1],
+                     value=blocks[1].att.v1.shape[1] if len(blocks) > 1 else 0)
+    return sizes
+
+
 class FusedStep:
     """The packed weights of one model, and the call into the op."""
 
@@ -105,11 +128,11 @@ class FusedStep:
         self.params = [p for _, p in packing_order(model)]
         blocks = model.backbone.blocks
         heads, head_size = (c.n_wkv_heads, c.head_size) if c.kind != "drwkv4" else (0, 0)
-        v6 = c.kind == "drwkv6"
+        ranks = _low_rank_sizes(c, blocks)
         self.dims = [_VERSIONS[c.kind], c.n_layers, c.embed_dim, heads, head_size,
                      blocks[0].ffn.key.weight.shape[0],  # the channel mix's hidden size, from the weights
-                     c.mix_lora_rank if v6 else 0, c.decay_lora_rank if v6 else 0,
-                     c.state_dim, c.act_dim, c.max_ep_len]
+                     ranks["mix"], ranks["decay"], c.state_dim, c.act_dim, c.max_ep_len,
+                     ranks["iclr"], ranks["gate"], ranks["value"]]
         self.scalars = [float(model.head.max_action), model.embedding.norm.eps, model.head.norm.eps]
         for block in blocks:
             group_eps = block.att.ln_x.eps if c.kind != "drwkv4" else 0.0
