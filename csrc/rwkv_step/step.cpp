@@ -53,6 +53,17 @@ void sigmoid_in_place(T* p, int64_t n) {
   a = T(1) / (T(1) + (-a).exp());
 }
 
+// x070's decay w = -softplus(-x) - 0.5 (softplus as torch's: the identity above 20), in place; scratch
+// holds n values. log1p(exp(.)) runs as one vectorised pass first (Eigen's select is not vectorised).
+template <typename T>
+void soft_clamp_decay(T* p, T* scratch, int64_t n) {
+  ArrayMap<T>(scratch, n) = (-ArrayMap<T>(p, n)).exp().log1p();
+  for (int64_t i = 0; i < n; ++i) {
+    const T z = -p[i];
+    p[i] = -(z > T(20) ? z : scratch[i]) - T(0.5);
+  }
+}
+
 template <typename T>
 void tanh_in_place(T* p, int64_t n) {
   ArrayMap<T> a(p, n);
@@ -338,10 +349,7 @@ class Step {
     // w = -softplus(-(w0 + tanh(xw W1) W2)) - 0.5 (softplus with torch's threshold of 20).
     low_rank(xw, y.decay_a, y.decay_b, tanh_in_place<T>, xw);
     add_rows(xw, P_ + y.decay);
-    for (int64_t i = 0; i < M * C; ++i) {
-      const T z = -xw[i];
-      xw[i] = -(z > T(20) ? z : std::log1p(std::exp(z))) - T(0.5);
-    }
+    soft_clamp_decay(xw, wide2_, M * C);
     if (first_layer) {
       std::copy(v, v + M * C, v_first_);
     } else {  // v += (v_first - v) * sigmoid(v0 + xv V1 V2)
