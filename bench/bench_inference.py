@@ -2,8 +2,8 @@
 
 Methods (default model size: embedding 128, 3 layers; Decision-RWKV head size 64):
 
-    drwkv4-step, drwkv5-step, drwkv6-step   recurrent step, fused C++ op (the default): O(1) per action
-    drwkv4-python, ...                      the same step on the Python reference path (fused=False)
+    drwkv4-step, ..., drwkv7-step           recurrent step, fused C++ op (the default): O(1) per action
+    drwkv4-python, ..., drwkv7-python       the same step on the Python reference path (fused=False)
     dt-cache                                Decision Transformer with a key/value cache: O(history)
     dt-window                               DT re-run over the last K=20 steps (CORL's evaluation): O(K^2)
     dt-full                                 DT recomputing its full history each action: O(history^2)
@@ -23,10 +23,8 @@ push_action for the recurrent methods, one forward for the recompute methods); C
 is recorded too, as a check on how much a busy machine inflated the wall clock. The DT full recompute is quadratic: at long histories it is timed
 with few repetitions (``repeats`` in the CSV), never extrapolated.
 
-The interleaved A/B part (one process, contenders taking turns) also reports each Decision-RWKV step
-against its FLOP floor - 2 x the multiply-adds of the matmuls one action needs (a_{t-1}, R_t, s_t through
-every layer; the last channel mix only at s_t, whose output is read), at the fp32 rate of torch.mm
-(512 x 512, one thread; the fastest of the run) timed in the same turns - and actions per second at batch 1 and batch 64.
+The interleaved A/B part (inference_ab.py: one process, contenders taking turns) also reports each
+Decision-RWKV step against its FLOP floor and actions per second at batch 1 and batch 64.
 """
 from __future__ import annotations
 
@@ -39,15 +37,12 @@ import sys
 import time
 from pathlib import Path
 
-from tqdm import tqdm
+from inference_ab import interleaved_tables, interleaved_targets, run_interleaved
+from inference_setup import ACT_DIM, RWKV_KINDS, STATE_DIM, WINDOW, cpu_name, median, quantile, rewinder
 
-METHODS = ["drwkv4-step", "drwkv5-step", "drwkv6-step", "drwkv4-python", "drwkv5-python", "drwkv6-python",
+METHODS = [*(f"{kind}-step" for kind in RWKV_KINDS), *(f"{kind}-python" for kind in RWKV_KINDS),
            "dt-cache", "dt-window", "dt-full", "drwkv6-parallel"]
-RWKV_KINDS = ("drwkv4", "drwkv5", "drwkv6")
-THROUGHPUT_BATCHES = (1, 64)
-MATMUL_SIZE = 512
 LENGTHS = [10, 30, 100, 300, 1000, 3000, 10000]
-STATE_DIM, ACT_DIM, WINDOW = 17, 6, 20  # HalfCheetah-sized observations and actions; CORL's K
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
@@ -82,7 +77,7 @@ def run_point(method: str, history: int, threads: int, timed_actions: int, budge
         state_numel = state.numel()
         # Time the action that follows exactly `history` steps, repeatedly: the state (updated in place)
         # is rewound to the filled history before each, outside the timed part.
-        rewind = _rewinder(state.backbone)
+        rewind = rewinder(state.backbone)
         obs, rtg, timestep = observation(history)
         for _ in range(timed_actions):
             rewind()
@@ -111,216 +106,15 @@ def run_point(method: str, history: int, threads: int, timed_actions: int, budge
         "method": method,
         "history_steps": history,
         "tokens": 3 * history,
-        "latency_ms": 1e3 * _median(wall),
-        "latency_p90_ms": 1e3 * _quantile(wall, 0.9),
-        "cpu_ms": 1e3 * _median(cpu) if threads == 1 else float("nan"),
+        "latency_ms": 1e3 * median(wall),
+        "latency_p90_ms": 1e3 * quantile(wall, 0.9),
+        "cpu_ms": 1e3 * median(cpu) if threads == 1 else float("nan"),
         "repeats": len(wall),
         "peak_rss_mb": peak_kb / 1024,
         "model_rss_mb": rss_model_kb / 1024,
         "state_numel": state_numel,
         "threads": threads,
     }
-
-
-def action_flops(config) -> int:
-    """The FLOP floor's numerator: 2 x the multiply-adds of the matmuls of one steady-state action."""
-    C, L, S, A = config.embed_dim, config.n_layers, config.state_dim, config.act_dim
-    F = config.channel_mix_dim
-    time_mix = {"drwkv4": 4 * C * C, "drwkv5": 5 * C * C,
-                "drwkv6": 5 * C * C + 2 * 5 * config.mix_lora_rank * C + 2 * config.decay_lora_rank * C}[config.kind]
-    channel_mix = 2 * C * F + C * C
-    tokens = 3  # a_{t-1}, R_t, s_t
-    macs = L * tokens * time_mix + ((L - 1) * tokens + 1) * channel_mix + (S + A + 1) * C + C * A
-    return 2 * macs
-
-
-def run_interleaved(short: int, long: int, window_history: int, timed_actions: int, threads: int) -> dict:
-    """The targets' comparisons, timed A/B in one process: the contenders take turns, so a busy spell
-    of a shared machine slows all of them alike (ratios across the separate processes of the sweep
-    carry that noise). Returns the median latency (ms) of each contender, and each kind's FLOPs."""
-    import torch
-
-    from drwkv.models import make_model
-
-    torch.set_num_threads(threads)
-    torch.manual_seed(0)
-
-    def observation(t, batch=1):
-        g = torch.Generator().manual_seed(t)
-        return torch.randn(batch, STATE_DIM, generator=g), torch.randn(batch, generator=g), torch.full((batch,), t)
-
-    def filled(model, steps, window=None, keep=(), fused=None, batch=1):
-        state, kept = model.initial_state(batch, window=window), {}
-        for t in range(steps):
-            obs, rtg, timestep = observation(t, batch)
-            action, state = model.step(state, rtg, obs, timestep, fused=fused)
-            state = model.push_action(state, action)
-            if t + 1 in keep:
-                kept[t + 1] = _snapshot(state)
-        return state, kept
-
-    def action_after(model, state, steps, fused=None):
-        """One timed action after `steps` steps of history (the state rewound before each)."""
-        rewind = _rewinder(state.backbone)
-        obs, rtg, timestep = observation(steps, state.timesteps.shape[0])
-
-        def act():
-            rewind()
-            start = time.perf_counter()
-            action, after = model.step(state, rtg, obs, timestep, fused=fused)
-            model.push_action(after, action)
-            return time.perf_counter() - start
-
-        return act
-
-    contenders, flops = {}, {}
-    for kind in RWKV_KINDS:
-        model = make_model(kind, STATE_DIM, ACT_DIM).eval()
-        flops[kind] = action_flops(model.config)
-        state, kept = filled(model, long, keep={short, window_history})
-        contenders[f"{kind}-step@{short}"] = action_after(model, kept[short], short)
-        contenders[f"{kind}-step@{window_history}"] = action_after(model, kept[window_history], window_history)
-        contenders[f"{kind}-step@{long}"] = action_after(model, state, long)
-        python_state, _ = filled(model, short, fused=False)
-        contenders[f"{kind}-python@{short}"] = action_after(model, python_state, short, fused=False)
-        wide, _ = filled(model, short, batch=THROUGHPUT_BATCHES[-1])
-        contenders[f"{kind}-step-batch{THROUGHPUT_BATCHES[-1]}@{short}"] = action_after(model, wide, short)
-    dt = make_model("dt", STATE_DIM, ACT_DIM).eval()
-    contenders[f"dt-cache@{short}"] = action_after(dt, filled(dt, short)[0], short)
-    contenders[f"dt-window@{window_history}"] = action_after(dt, filled(dt, window_history, WINDOW)[0], window_history)
-    a = torch.randn(MATMUL_SIZE, MATMUL_SIZE)
-
-    def matmul():
-        start = time.perf_counter()
-        torch.mm(a, a)
-        return time.perf_counter() - start
-
-    contenders[f"torch.mm {MATMUL_SIZE}"] = matmul
-    g = torch.Generator().manual_seed(0)
-    h = window_history
-    history = (torch.randn(1, h, STATE_DIM, generator=g), torch.rand(1, h, ACT_DIM, generator=g) * 2 - 1,
-               torch.randn(1, h, generator=g), torch.arange(h).unsqueeze(0))
-
-    def recompute():
-        with torch.inference_mode():
-            dt(*history)[:, -1]
-
-    # Turns are blocks of consecutive actions (as deployment runs one model in a loop: its weights stay
-    # in cache); the first actions of a block, which reload the weights another contender evicted, are
-    # not timed. The slow recompute takes one action per turn.
-    block, warm_up = 25, 5
-    times = {name: [] for name in contenders}
-    times[f"dt-full@{h}"] = []
-    turns = max(1, timed_actions // (block - warm_up))
-    for _ in tqdm(range(turns), desc="interleaved turns", leave=False):
-        for name, act in contenders.items():
-            for i in range(block):
-                elapsed = act()
-                if i >= warm_up:
-                    times[name].append(elapsed)
-        recompute()
-        start = time.perf_counter()
-        recompute()
-        times[f"dt-full@{h}"].append(time.perf_counter() - start)
-    medians = {name: 1e3 * _median(ts) for name, ts in times.items()}
-    # The floor's rate is the machine's: the fastest torch.mm of the run. A busy machine preempts a
-    # 2-6 ms matmul far more often than a 0.2 ms action, so its median would flatter every ratio.
-    return {"medians": medians, "flops": flops, "matmul_ms": 1e3 * min(times[f"torch.mm {MATMUL_SIZE}"])}
-
-
-def interleaved_targets(result: dict, short: int, long: int, window_history: int) -> list[tuple[str, bool, str]]:
-    medians, flops = result["medians"], result["flops"]
-    rate = 2 * MATMUL_SIZE**3 / (result["matmul_ms"] / 1e3)  # FLOP/s
-    out = []
-    for kind in RWKV_KINDS:
-        floor_ms = 1e3 * flops[kind] / rate
-        ratio = medians[f"{kind}-step@{short}"] / floor_ms
-        out.append((f"{kind}-step at {short} steps within 5x of its FLOP floor ({floor_ms * 1e3:.1f} us)", ratio <= 5,
-                    f"{ratio:.1f}x"))
-    for kind in RWKV_KINDS:
-        ratio = medians[f"{kind}-step@{short}"] / medians[f"dt-cache@{short}"]
-        out.append((f"{kind}-step / dt-cache at {short} steps <= 0.5", ratio <= 0.5, f"{ratio:.2f}x"))
-    for kind in RWKV_KINDS:
-        ratio = medians[f"{kind}-step@{long}"] / medians[f"{kind}-step@{short}"]
-        out.append((f"{kind}-step: latency at {long} steps / at {short} steps <= 1.2", ratio <= 1.2, f"{ratio:.2f}x"))
-    for kind in RWKV_KINDS:
-        ratio = medians[f"dt-full@{window_history}"] / medians[f"{kind}-step@{window_history}"]
-        out.append((f"dt-full / {kind}-step at {window_history} steps >= 20", ratio >= 20, f"{ratio:.0f}x"))
-    ratio = medians[f"drwkv6-step@{window_history}"] / medians[f"dt-window@{window_history}"]
-    out.append((f"drwkv6-step / dt-window (K={WINDOW}) at {window_history} steps <= 1", ratio <= 1.0, f"{ratio:.2f}"))
-    return out
-
-
-def interleaved_tables(result: dict, short: int, long: int) -> str:
-    """The fused step against its floor and the Python path; actions per second at batch 1 and 64."""
-    medians, flops = result["medians"], result["flops"]
-    rate = 2 * MATMUL_SIZE**3 / (result["matmul_ms"] / 1e3)
-    big = THROUGHPUT_BATCHES[-1]
-    lines = [f"torch.mm {MATMUL_SIZE}x{MATMUL_SIZE} float32, one thread, fastest of the run: {rate / 1e9:.1f} GFLOP/s (the floor's rate)", "",
-             "| kind | FLOPs/action | floor (us) | fused step (us) | x floor | Python step (us) | speed-up "
-             f"| actions/s, batch 1 | actions/s, batch {big} |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for kind in RWKV_KINDS:
-        floor_us = 1e6 * flops[kind] / rate
-        fused, python = medians[f"{kind}-step@{short}"], medians[f"{kind}-python@{short}"]
-        wide = medians[f"{kind}-step-batch{big}@{short}"]
-        lines.append(f"| {kind} | {flops[kind] / 1e6:.2f}M | {floor_us:.1f} | {1e3 * fused:.0f} | "
-                     f"{1e3 * fused / floor_us:.1f} | {1e3 * python:.0f} | {python / fused:.1f}x | "
-                     f"{1e3 / fused:,.0f} | {1e3 * big / wide:,.0f} |")
-    lines.append(f"| dt-cache@{short} | | | {1e3 * medians[f'dt-cache@{short}']:.0f} | | | | "
-                 f"{1e3 / medians[f'dt-cache@{short}']:,.0f} | |")
-    return "\n".join(lines) + "\n"
-
-
-def _snapshot(state):
-    """A copy of an inference state whose tensors later steps will not touch (it stays the model's)."""
-    import copy
-
-    return copy.deepcopy(state)
-
-
-def _rewinder(backbone_state):
-    from drwkv.models.transformer import KVCache, TokenWindow
-
-    if isinstance(backbone_state, KVCache):
-        length = backbone_state.length  # later tokens are written past it and simply forgotten
-
-        def rewind():
-            backbone_state.length = length
-    elif isinstance(backbone_state, TokenWindow):
-        tokens = backbone_state.tokens  # appending replaces the tensor, never writes into it
-
-        def rewind():
-            backbone_state.tokens = tokens
-    else:  # Decision-RWKV: the fused step updates the state tensors in place
-        saved = [[t.clone() for t in layer] for layer in backbone_state]
-
-        def rewind():
-            import torch
-
-            with torch.inference_mode():  # the Python path's state tensors are inference tensors
-                for layer, kept in zip(backbone_state, saved):
-                    for t, k in zip(layer, kept):
-                        t.copy_(k)
-
-    return rewind
-
-
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return "unknown CPU"
-
-
-def _median(xs):
-    return _quantile(xs, 0.5)
-
-
-def _quantile(xs, q):
-    xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -405,7 +199,7 @@ def targets(rows) -> list[tuple[str, bool, str]]:
     out = []
     lengths = sorted({r["history_steps"] for r in rows})
     lo, hi = lengths[0], lengths[-1]
-    for kind in ("drwkv4", "drwkv5", "drwkv6"):
+    for kind in RWKV_KINDS:
         m = f"{kind}-step"
         if (m, lo) in at and (m, hi) in at:
             ratio = at[(m, hi)]["latency_ms"] / at[(m, lo)]["latency_ms"]
@@ -413,7 +207,7 @@ def targets(rows) -> list[tuple[str, bool, str]]:
             out.append((f"{m}: latency at {hi} steps / at {lo} steps <= 1.2", ratio <= 1.2, f"{ratio:.2f}x"))
             out.append((f"{m}: peak RSS flat ({lo} -> {hi} steps, within 5 MB)", abs(mem) <= 5, f"{mem:+.1f} MB"))
     if ("dt-full", 1000) in at:
-        for kind in ("drwkv4", "drwkv5", "drwkv6"):
+        for kind in RWKV_KINDS:
             if (f"{kind}-step", 1000) in at:
                 ratio = at[("dt-full", 1000)]["latency_ms"] / at[(f"{kind}-step", 1000)]["latency_ms"]
                 out.append((f"dt-full / {kind}-step at 1000 steps >= 20", ratio >= 20, f"{ratio:.0f}x"))
@@ -480,7 +274,7 @@ def main():
     text = markdown(rows) if rows else ""
     if not args.no_interleaved:
         result = run_interleaved(short, long, mid, args.timed_actions, args.threads)
-        text += (f"\nInterleaved A/B in one process ({_cpu_name()}, {args.threads} thread(s); median ms per "
+        text += (f"\nInterleaved A/B in one process ({cpu_name()}, {args.threads} thread(s); median ms per "
                  f"action; turns of 20 timed actions each, about {args.timed_actions} per contender):\n\n")
         text += "".join(f"- {name}: {ms:.4f}\n" for name, ms in result["medians"].items())
         text += "\n" + interleaved_tables(result, short, long)
