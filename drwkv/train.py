@@ -202,7 +202,9 @@ def run_summary(out: Path, config: TrainConfig, run_: Run, final: list[dict], pe
         "train_time_s": round(run_.trainer.state.elapsed_s, 2),
         "ms_per_update": round(1000 * run_.trainer.state.elapsed_s / updates, 2) if updates else None,
         "train_peak_rss_mb": round(memory["peak_mb"], 1) if trained else None,
-        "train_rss_increase_mb": round(memory["peak_mb"] - memory["before_mb"], 1) if trained else None,
+        # The kernel's RSS counters lag by a few hundred kB, so a run that allocates nothing new can read
+        # a peak just below the set before it: that is an increase of 0.
+        "train_rss_increase_mb": round(max(memory["peak_mb"] - memory["before_mb"], 0.0), 1) if trained else None,
         "wall_time_s": round(wall_s, 2),  # all sessions of the run
         "run_dir": str(out),
     }
