@@ -224,6 +224,9 @@ def expand(spec: SweepSpec, command: Command, out: Path, threads: int) -> list[T
             swept = {name: values[name] for name in axes if name in values}
             label = ", ".join(f"{flag(k)} {v!r}" for k, v in swept.items()) or "the trial"
             config = _make_config(command, values, label)
+            # An axis that this trial's case leaves out takes the config's value (its default), so every
+            # trial has every axis: results.csv's columns and summary.md's cells need them.
+            swept = {name: swept[name] if name in swept else getattr(config, name) for name in axes}
             try:
                 names = dataclasses.asdict(config)
                 if hasattr(config, "method"):  # a derived label (LifelongConfig: strategy and replay policy)

@@ -376,3 +376,21 @@ def test_a_lifelong_trial_refuses_a_folder_another_process_is_training(tmp_path)
     with run_lock(out, "the other run", "-"):
         with pytest.raises(RunFolderInUse, match="already being trained"):
             get_command("lifelong").run(config)
+
+
+def test_an_axis_a_case_leaves_out_takes_its_default(dataset_file, tmp_path):
+    """A field only some cases set (the T-maze's segment_starts) is an axis of every trial, at its default
+    where a case does not set it, so the results table has one set of columns."""
+    from drwkv.sweep.report import result_rows, write_results_csv
+    from drwkv.sweep.schedule import Outcome
+    from drwkv.sweep.spec import SweepSpec, expand
+
+    spec = SweepSpec("train", None, {"dataset": str(dataset_file), "updates": 2}, {"seed": [0]},
+                     [{"kind": "dt"}, {"kind": "dt", "segment_starts": "episode", "context_len": 5}],
+                     "{kind}-K{context_len}-{segment_starts}/seed{seed}")
+    trials = expand(spec, TRAIN, tmp_path, threads=1)
+    assert [t.swept["segment_starts"] for t in trials] == ["uniform", "episode"]
+    assert [t.swept["context_len"] for t in trials] == [20, 5]
+    rows = result_rows(TRAIN, trials, {t.name: Outcome("pending") for t in trials})
+    write_results_csv(tmp_path / "results.csv", rows)
+    assert (tmp_path / "results.csv").read_text().splitlines()[0].startswith("kind,segment_starts,context_len,seed")
