@@ -12,9 +12,11 @@ Tables:
 - a lifelong grid: the headline is kind x method, the mean success over all ten valves after the last
   task, mean ± std over seeds (n where fewer than all seeds are done), with the forgetting (NBT) beside
   it; the cells table has every metric with its per-seed values.
-- a locomotion grid: the headline is dataset x kind, the normalised score, beside the dataset's own
-  normalised mean and the published figures (D4RL v2, another scale; see REFERENCES); the cells table has
-  each score's per-seed values, in both evaluation modes.
+- a locomotion grid (only dataset and kind vary besides the seed): the headline is dataset x kind, the
+  normalised score, beside the dataset's own normalised mean and the published figures (D4RL v2, another
+  scale; see REFERENCES); the cells table has each score's per-seed values, in both evaluation modes.
+- any other train grid (the T-maze's): one row per cell, its varying settings, the success and score with
+  their per-seed values, the time per update and the training memory.
 """
 from __future__ import annotations
 
@@ -55,6 +57,7 @@ class Trial:
 
     swept: dict[str, Any]
     done: bool
+    axes: tuple[str, ...] = ()  # the names the sweep swept (the rest of ``swept`` is fixed settings)
     metrics: dict[str, Any] = field(default_factory=dict)
     run_dir: Path | None = None
 
@@ -71,7 +74,8 @@ def grid_trials(out: Path, command_name: str | None = None) -> tuple[Command, li
     for trial in expand(saved_spec(out, command), command, out, threads=1):
         done = command.finished(trial.output_dir)
         settings = {**dataclasses.asdict(trial.config), **trial.swept}
-        trials.append(Trial(settings, done, command.metrics(trial.output_dir) if done else {}, trial.output_dir))
+        trials.append(Trial(settings, done, tuple(trial.swept), command.metrics(trial.output_dir) if done else {},
+                            trial.output_dir))
     return command, trials
 
 
@@ -227,10 +231,47 @@ def locomotion_cells(trials: list[Trial]) -> str:
 
 
 # --- the files ---------------------------------------------------------------------------------------
+# --- any other train grid: one row per cell ---------------------------------------------------------
+TRAIN_CELL_METRICS = (("success_rate", "success", 2), ("normalized_score", "score", 1),
+                      ("ms_per_update", "ms / update", 0), ("train_rss_increase_mb", "training memory, MB", 0))
+
+
+def varying_axes(trials: list[Trial]) -> list[str]:
+    """The swept axes (the seed aside) that take more than one value."""
+    axes = dict.fromkeys(a for t in trials for a in t.axes if a != "seed")
+    return [a for a in axes if len({repr(t.swept.get(a)) for t in trials}) > 1]
+
+
+def train_cells(trials: list[Trial]) -> str:
+    axes, seeds = varying_axes(trials), len({t.swept.get("seed") for t in trials})
+    shown = [m for m in TRAIN_CELL_METRICS if any(values_of(trials, m[0]))]
+    lines = ["| " + " | ".join(axes) + " | n | " + " | ".join(label for _, label, _ in shown) + " |",
+             "|" + "---|" * (len(axes) + 1 + len(shown))]
+    for key in dict.fromkeys(tuple(t.swept.get(a) for a in axes) for t in trials):
+        chosen = select(trials, **dict(zip(axes, key)))
+        cells = []
+        for metric, _, digits in shown:
+            pairs = values_of(chosen, metric)
+            values = [v for _, v in pairs]
+            per_seed_text = f" [{per_seed(pairs, digits)}]" if len(values) > 1 and metric in ("success_rate",
+                                                                                              "normalized_score") else ""
+            cells.append((mean_std(values, digits) if metric in ("success_rate", "normalized_score")
+                          else (f"{statistics.fmean(values):.{digits}f}" if values else "–")) + per_seed_text)
+        lines.append("| " + " | ".join(str(k) for k in key) + f" | {sum(t.done for t in chosen)} of {seeds} | "
+                     + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("Mean ± std (population) over the seeds done, the per-seed values in brackets (seed order); "
+                 "time per update and training memory (peak RSS over the RSS before the first update) as means.")
+    return "\n".join(lines)
+
+
 def tables(command: Command, trials: list[Trial]) -> dict[str, str]:
     if command.name == "lifelong":
         return {"results": lifelong_headline(trials), "cells": lifelong_cells(trials)}
-    return {"results": locomotion_headline(trials), "cells": locomotion_cells(trials)}
+    if set(varying_axes(trials)) <= {"dataset", "kind"}:
+        return {"results": locomotion_headline(trials), "cells": locomotion_cells(trials)}
+    table = train_cells(trials)
+    return {"results": table, "cells": table}
 
 
 def replace_blocks(text: str, grid: str, bodies: dict[str, str]) -> tuple[str, int]:

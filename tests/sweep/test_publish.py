@@ -109,3 +109,25 @@ def test_a_locomotion_grid_has_its_dataset_and_the_published_figures_beside_it(t
     text = readme.read_text()
     assert "| hopper-medium | 30.6 | 45.0 ± 5.0 | not run yet | 62.17 / 82.05 / 69.86 / 68.23 | 65.1 |" in text
     assert "| hopper-medium | dt | 2 of 2 | 45.0 ± 5.0 [40.0, 50.0] | 45.0 ± 5.0 [40.0, 50.0] |" in text
+
+
+def test_a_train_grid_with_more_axes_gets_one_row_per_cell(tmp_path):
+    command = get_command("train")
+    out = tmp_path / "maze"
+    spec = SweepSpec("train", None, {"updates": 10, "dataset": "tmaze-L4"}, {"seed": [0, 1]},
+                     [{"kind": "dt", "context_len": 4}, {"kind": "dt", "context_len": 4, "segment_starts": "episode"}],
+                     "{kind}-{segment_starts}/seed{seed}", "")
+    trials = {t.name: t for t in expand(spec, command, out, threads=1)}
+    write_identity(out, identity(command, list(trials.values())), spec)
+    for name, success in (("dt-uniform/seed0", 0.5), ("dt-episode/seed0", 1.0), ("dt-episode/seed1", 0.9)):
+        run = trials[name].output_dir
+        run.mkdir(parents=True)
+        (run / "summary.json").write_text(json.dumps({"success_rate": success, "ms_per_update": 10.0,
+                                                      "train_rss_increase_mb": 30.0}))
+    docs = tmp_path / "results.md"
+    docs.write_text("<!-- cells:maze -->\n<!-- /cells:maze -->\n")
+    assert publish_main([str(out), str(docs)]) == 0
+    text = docs.read_text()
+    assert text.splitlines()[1].startswith("| segment_starts | n | success | ms / update | training memory, MB |")
+    assert "| uniform | 1 of 2 | 0.50 | 10 | 30 |" in text
+    assert "| episode | 2 of 2 | 0.95 ± 0.05 [1.00, 0.90] | 10 | 30 |" in text
