@@ -1,11 +1,12 @@
 """The README's and docs/results.md's tables of a grid, generated from the grid's own files.
 
-    python -m drwkv.sweep.publish docs/results/lifelong-v1 README.md docs/results.md
+    python -m drwkv.sweep.publish docs/results/lifelong-v1 [docs/results/lifelong-v1-drwkv7] README.md docs/results.md
 
 reads the grid's sweep.json (its trials) and every finished trial's result files, then rewrites, in each
 file named, the blocks marked for that grid (``<!-- results:<grid> -->`` ... ``<!-- /results:<grid> -->``
 for the headline table, ``<!-- cells:<grid> -->`` ... for every cell with its per-seed values), where
-``<grid>`` is the grid folder's name. Nothing else in the files changes, and no figure is typed by hand:
+``<grid>`` is the (first) grid folder's name; further grids of the same command add their trials to the
+same tables. Nothing else in the files changes, and no figure is typed by hand:
 rerun it after trials finish.
 
 Tables:
@@ -286,9 +287,17 @@ def replace_blocks(text: str, grid: str, bodies: dict[str, str]) -> tuple[str, i
     return text, count
 
 
-def publish(out: Path, files: list[Path]) -> dict[Path, int]:
-    command, trials = grid_trials(out)
-    bodies, grid = tables(command, trials), out.resolve().name
+def publish(grids: list[Path], files: list[Path]) -> dict[Path, int]:
+    """Rewrites the blocks of the first grid's name in ``files``; further grids of the same command (a kind's
+    trials run in a folder of their own, such as drwkv7's) add their rows to the same tables."""
+    command, trials = grid_trials(grids[0])
+    for extra in grids[1:]:
+        other, more = grid_trials(extra)
+        if other.name != command.name:
+            raise ValueError(f"{extra} is a {other.name} sweep and {grids[0]} a {command.name} sweep: "
+                             "their trials do not share a table")
+        trials += more
+    bodies, grid = tables(command, trials), grids[0].resolve().name
     replaced = {}
     for path in files:
         text, n = replace_blocks(path.read_text(), grid, bodies)
@@ -300,18 +309,23 @@ def publish(out: Path, files: list[Path]) -> dict[Path, int]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m drwkv.sweep.publish", description=__doc__.split("\n\n")[0])
-    parser.add_argument("grid", type=Path, help="the sweep's directory (its --out)")
-    parser.add_argument("files", type=Path, nargs="+", help="Markdown files whose marked blocks to rewrite")
+    parser.add_argument("paths", type=Path, nargs="+",
+                        help="one or more sweep directories (their --out; the first names the blocks), then the "
+                             "Markdown files whose marked blocks to rewrite")
     args = parser.parse_args(argv)
+    grids = [p for p in args.paths if p.is_dir()]
+    files = [p for p in args.paths if not p.is_dir()]
     try:
-        missing = [str(p) for p in args.files if not p.is_file()]
+        if not grids or not files:
+            raise ValueError("give at least one sweep directory and one Markdown file")
+        missing = [str(p) for p in files if not p.is_file()]
         if missing:
-            raise ValueError(f"no such file: {', '.join(missing)}")
-        replaced = publish(args.grid, args.files)
+            raise ValueError(f"no such file or directory: {', '.join(missing)}")
+        replaced = publish(grids, files)
     except ValueError as error:
         print(f"drwkv.sweep.publish: error: {error}", file=sys.stderr)
         return 2
-    grid = args.grid.resolve().name
+    grid = grids[0].resolve().name
     for path, n in replaced.items():
         print(f"{path}: {n} block(s) of {grid}" if n else
               f"{path}: no block of {grid} (mark one with <!-- results:{grid} --> ... <!-- /results:{grid} -->)")

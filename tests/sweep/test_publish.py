@@ -131,3 +131,20 @@ def test_a_train_grid_with_more_axes_gets_one_row_per_cell(tmp_path):
     assert text.splitlines()[1].startswith("| segment_starts | n | success | ms / update | training memory, MB |")
     assert "| uniform | 1 of 2 | 0.50 | 10 | 30 |" in text
     assert "| episode | 2 of 2 | 0.95 ± 0.05 [1.00, 0.90] | 10 | 30 |" in text
+
+
+def test_a_second_grid_adds_its_rows_to_the_first_grids_tables(tmp_path):
+    first = lifelong_grid(tmp_path / "grid-a")
+    command = get_command("lifelong")
+    spec = SweepSpec("lifelong", None, {"tasks": (0, 1), "updates_per_task": 5, "replay_policy": "per-task-fifo"},
+                     {"seed": [0, 1, 2]}, [{"kind": "drwkv7", "strategy": "replay"}], "{kind}-{method}/seed{seed}")
+    second = expand(spec, command, tmp_path / "grid-a-drwkv7", threads=1)
+    write_identity(tmp_path / "grid-a-drwkv7", identity(command, second), spec)
+    finish(first[0], 0.6, 0.2, 100.0)
+    finish(second[0], 0.9, 0.1, 200.0)
+    readme = tmp_path / "README.md"
+    readme.write_text("<!-- results:grid-a -->\n<!-- /results:grid-a -->\n")
+    assert publish_main([str(tmp_path / "grid-a"), str(tmp_path / "grid-a-drwkv7"), str(readme)]) == 0
+    rows = [line for line in readme.read_text().splitlines() if line.startswith("| d")]
+    assert [r.split(" | ")[0] for r in rows] == ["| dt", "| drwkv6", "| drwkv7"]
+    assert "0.90 (NBT 0.10) (n=1)" in rows[2]
