@@ -110,7 +110,7 @@ def test_spec_files_and_recipes(dataset_file, tmp_path, capsys):
     sizes = {name: len(expand(load_spec(name, _command_of(name)), _command_of(name), tmp_path, 1))
              for name in recipe_names()}
     assert sizes == {"dclaw-throughput": 16, "lifelong": 42, "locomotion": 36, "locomotion-medium": 36,
-                     "locomotion-medium-expert": 36, "locomotion-medium-replay": 36, "tmaze": 51, "tmaze-dt-long": 3,
+                     "locomotion-medium-expert": 36, "locomotion-medium-replay": 36, "tmaze": 51, "tmaze-long": 6,
                      "lifelong-drwkv7": 9, "locomotion-medium-drwkv7": 3}
 
 
