@@ -31,6 +31,7 @@ from drwkv import ops
 from drwkv.ops import reference
 from drwkv.mixed_precision import autocast_enabled
 from drwkv.models.dropout import Dropout
+from drwkv.models.recomputed import ReluSquareLinear, project_token_mix
 from drwkv.models.window import TokenWindow, window_step
 from drwkv.ops.norm_gate import group_norm_gate
 from drwkv.ops.token_mix import token_mix, token_shift
@@ -56,40 +57,6 @@ def decay_speeds(channels: int, ratio_0_to_1: float, low: float, span: float) ->
 def zigzag(channels: int) -> torch.Tensor:
     """0, 1, -1, 0, 1, -1, ...: RWKV-LM's per-channel perturbation of the bonus u."""
     return torch.tensor([(i + 1) % 3 - 1 for i in range(channels)], dtype=torch.float32)
-
-
-class ReluSquare(torch.autograd.Function):
-    """relu(x)^2 with the backward 2 relu(x) g: two passes instead of autograd's pow and threshold chain
-    over the (B*T, hidden) channel-mix activations, the largest tensors of an RWKV block."""
-
-    @staticmethod
-    def forward(ctx, x):
-        r = torch.relu(x)
-        ctx.save_for_backward(r)
-        return r * r
-
-    @staticmethod
-    def backward(ctx, grad):
-        (r,) = ctx.saved_tensors
-        return (grad * r).mul_(2.0)  # in place: no second (B*T, hidden) allocation
-
-
-class FirstAndRest(torch.autograd.Function):
-    """(n, ...) -> (its slice 0, its slices 1..n-1), both views. Slicing twice would give a backward that
-    fills a zero tensor of the whole (n, ...) shape for each slice and adds the two; this one writes both
-    gradients into one new tensor."""
-
-    @staticmethod
-    def forward(ctx, x):
-        ctx.shape = x.shape
-        return x[0], x[1:]
-
-    @staticmethod
-    def backward(ctx, grad_first, grad_rest):
-        out = (grad_first if grad_first is not None else grad_rest).new_empty(ctx.shape)
-        out[0] = grad_first if grad_first is not None else 0
-        out[1:] = grad_rest if grad_rest is not None else 0
-        return out
 
 
 class StackedLinear(nn.Module):
@@ -142,7 +109,7 @@ class ChannelMix(nn.Module):
         """Outputs at every position, or only at ``outputs`` (see ``channel_mix_inputs``)."""
         B, T, C = x.shape
         xk, xr = channel_mix_inputs(x, prev, self.mix, outputs).view(2, -1, C).unbind(0)
-        out = torch.sigmoid(self.receptance(xr)) * self.value(ReluSquare.apply(self.key(xk)))
+        out = torch.sigmoid(self.receptance(xr)) * ReluSquareLinear.apply(self.key(xk), self.value.weight)
         return out.view(B, -1, C), x[:, -1]
 
 
@@ -270,12 +237,12 @@ class TimeMix6(MatrixTimeMix):
         # (mix - lora: RWKV-LM adds to maa = 1 - mix). The five branches run as one GEMM over the stacked
         # first factors (C, 5R) and one batched GEMM over the second factors (5, R, C); one token mix
         # then makes the five inputs (decay, r, k, v, g).
-        lora = torch.tanh(token_mix(x, prev, self.mix_x).view(B * T, C) @ self.mix_w1)  # (B*T, 5R)
+        # The token mixes are recomputed in backward, not saved (drwkv.models.recomputed).
+        lora = torch.tanh(project_token_mix(x, prev, self.mix_x, None, self.mix_w1, None)[0])  # (B*T, 5R)
         lora = torch.bmm(lora.view(B * T, 5, R).transpose(0, 1), self.mix_w2)  # (5, B*T, C)
-        mixed = token_mix(x, prev, self.mix, lora.view(5, B, T, C)).view(5, B * T, C)
-        xw, xs = FirstAndRest.apply(mixed)
-        r, k, v, g = self.rkvg(xs).unbind(0)
-        lora_w = torch.tanh(xw @ self.decay_w1)
+        xw_w1, rkvg = project_token_mix(x, prev, self.mix, lora.view(5, B, T, C), self.decay_w1, self.rkvg.weight)
+        r, k, v, g = rkvg.unbind(0)
+        lora_w = torch.tanh(xw_w1)
         if autocast_enabled():  # the base decay is added in float32, not rounded to bf16 inside addmm
             w = self.time_decay + lora_w @ self.decay_w2
         else:

@@ -43,7 +43,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from drwkv.models.dropout import Dropout
-from drwkv.models.rwkv import (ReluSquare, RWKVBackbone, StackedLinear, channel_mix_inputs, init_layer_index,
+from drwkv.models.recomputed import ReluSquareLinear
+from drwkv.models.rwkv import (RWKVBackbone, StackedLinear, channel_mix_inputs, init_layer_index,
                                layer_ratios, wkv_function)
 from drwkv.ops.token_mix import token_mix
 
@@ -149,7 +150,7 @@ class ChannelMix7(nn.Module):
         """Outputs at every position, or only at ``outputs`` (the mix is token-local)."""
         B, T, C = x.shape
         mixed = channel_mix_inputs(x, prev, self.mix, outputs)
-        out = self.value(ReluSquare.apply(self.key(mixed.view(-1, C))))
+        out = ReluSquareLinear.apply(self.key(mixed.view(-1, C)), self.value.weight)
         return out.view(B, -1, C), x[:, -1]
 
 
