@@ -42,6 +42,9 @@ TORCH_LIBRARY(drwkv, m) {
   m.def(
       "token_mix_backward(Tensor x, Tensor prev, Tensor mix, Tensor? lora, Tensor grad_out)"
       " -> (Tensor, Tensor, Tensor, Tensor)");
+  m.def(
+      "token_mix_backward_inplace(Tensor x, Tensor prev, Tensor mix, Tensor lora, Tensor(a!) grad_out)"
+      " -> (Tensor, Tensor, Tensor)");
   m.def("group_norm_gate_forward(Tensor y, Tensor g, Tensor weight, Tensor bias, int groups, float eps) -> Tensor");
   m.def(
       "group_norm_gate_backward(Tensor y, Tensor g, Tensor weight, Tensor bias, int groups, float eps,"
@@ -63,6 +66,7 @@ TORCH_LIBRARY_IMPL(drwkv, CPU, m) {
   m.impl("wkv7_backward", &drwkv::wkv7_backward);
   m.impl("token_mix_forward", &drwkv::token_mix_forward);
   m.impl("token_mix_backward", &drwkv::token_mix_backward);
+  m.impl("token_mix_backward_inplace", &drwkv::token_mix_backward_inplace);
   m.impl("group_norm_gate_forward", &drwkv::group_norm_gate_forward);
   m.impl("group_norm_gate_backward", &drwkv::group_norm_gate_backward);
   m.impl("rwkv_pack", &drwkv::rwkv_pack);

@@ -77,11 +77,15 @@ void backward_row(const BackwardArgs<scalar_t>& args, int64_t b, std::vector<sca
       scalar_t* __restrict__ pmi = pm + i * C;
       if (L) {
         const scalar_t* __restrict__ l = L + i * plane + row;
-        scalar_t* __restrict__ gl = GL + i * plane + row;
+        // gl may be gi itself (token_mix_backward_inplace): each element of G is read here, once, before
+        // its lora gradient overwrites it, so neither pointer is restrict.
+        const scalar_t* gi_read = G + i * plane + row;
+        scalar_t* gl = GL + i * plane + row;
         for (int64_t c = 0; c < C; ++c) {
-          const scalar_t gd = gi[c] * dd[c];
-          a[c] += gi[c] * (m[c] - l[c]);
-          s[c] += gi[c];
+          const scalar_t g = gi_read[c];
+          const scalar_t gd = g * dd[c];
+          a[c] += g * (m[c] - l[c]);
+          s[c] += g;
           pmi[c] += gd;
           gl[c] = -gd;
         }
@@ -144,18 +148,18 @@ at::Tensor token_mix_forward(const at::Tensor& x_, const at::Tensor& prev_, cons
   return out;
 }
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> token_mix_backward(
-    const at::Tensor& x_, const at::Tensor& prev_, const at::Tensor& mix_, const std::optional<at::Tensor>& lora_,
-    const at::Tensor& grad_out_) {
-  check_args("token_mix_backward", x_, prev_, mix_, lora_);
+namespace {
+
+// The backward with the lora gradient written to grad_lora (which may be grad_out itself); returns
+// (grad_x, grad_prev, grad_mix).
+std::tuple<at::Tensor, at::Tensor, at::Tensor> backward_into(const at::Tensor& x_,
+                                                             const at::Tensor& prev_, const at::Tensor& mix_,
+                                                             const std::optional<at::Tensor>& lora_,
+                                                             const at::Tensor& g, at::Tensor& grad_lora) {
   const at::Tensor x = x_.contiguous(), prev = prev_.contiguous(), mix = mix_.contiguous();
   const at::Tensor lora = lora_.has_value() ? lora_->contiguous() : at::Tensor();
   const int64_t B = x.size(0), T = x.size(1), C = x.size(2), n = mix.size(0);
-  TORCH_CHECK(grad_out_.sizes() == at::IntArrayRef({n, B, T, C}) && grad_out_.scalar_type() == x.scalar_type(),
-              "token_mix_backward: grad_out must be (n,B,T,C) of x's dtype, got ", grad_out_.sizes());
-  const at::Tensor g = grad_out_.contiguous();
   at::Tensor grad_x = at::empty_like(x), grad_prev = at::empty_like(prev);
-  at::Tensor grad_lora = lora.defined() ? at::empty_like(lora) : at::empty({0}, x.options());
   at::Tensor parts = at::zeros({B, n, C}, x.options());  // per-row sums of the mix gradient
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "token_mix_backward", [&] {
     const scalar_t* X = x.data_ptr<scalar_t>();
@@ -181,7 +185,35 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> token_mix_backward(
     for (int64_t b = 0; b < B; ++b)
       for (int64_t j = 0; j < n * C; ++j) GM[j] += PM[b * n * C + j];
   });
+  return {grad_x, grad_prev, grad_mix};
+}
+
+void check_grad_out(const char* op, const at::Tensor& x, const at::Tensor& mix, const at::Tensor& grad_out) {
+  const int64_t B = x.size(0), T = x.size(1), C = x.size(2), n = mix.size(0);
+  TORCH_CHECK(grad_out.sizes() == at::IntArrayRef({n, B, T, C}) && grad_out.scalar_type() == x.scalar_type(), op,
+              ": grad_out must be (n,B,T,C) of x's dtype, got ", grad_out.sizes());
+}
+
+}  // namespace
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> token_mix_backward(
+    const at::Tensor& x, const at::Tensor& prev, const at::Tensor& mix, const std::optional<at::Tensor>& lora,
+    const at::Tensor& grad_out) {
+  check_args("token_mix_backward", x, prev, mix, lora);
+  check_grad_out("token_mix_backward", x, mix, grad_out);
+  at::Tensor grad_lora = lora.has_value() ? at::empty_like(lora->contiguous()) : at::empty({0}, x.options());
+  auto [grad_x, grad_prev, grad_mix] = backward_into(x, prev, mix, lora,
+                                                     grad_out.contiguous(), grad_lora);
   return {grad_x, grad_prev, grad_mix, grad_lora};
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor> token_mix_backward_inplace(
+    const at::Tensor& x, const at::Tensor& prev, const at::Tensor& mix, const at::Tensor& lora,
+    at::Tensor& grad_out) {
+  check_args("token_mix_backward_inplace", x, prev, mix, lora);
+  check_grad_out("token_mix_backward_inplace", x, mix, grad_out);
+  TORCH_CHECK(grad_out.is_contiguous(), "token_mix_backward_inplace: grad_out must be contiguous");
+  return backward_into(x, prev, mix, lora, grad_out, grad_out);
 }
 
 }  // namespace drwkv

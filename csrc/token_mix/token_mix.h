@@ -15,5 +15,10 @@ at::Tensor token_mix_forward(const at::Tensor& x, const at::Tensor& prev, const 
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> token_mix_backward(
     const at::Tensor& x, const at::Tensor& prev, const at::Tensor& mix, const std::optional<at::Tensor>& lora,
     const at::Tensor& grad_out);
+// The same backward with a lora, writing grad_lora over grad_out (contiguous), which it no longer needs:
+// one (n,B,T,C) tensor fewer at the peak of a training backward. Returns (grad_x, grad_prev, grad_mix).
+std::tuple<at::Tensor, at::Tensor, at::Tensor> token_mix_backward_inplace(
+    const at::Tensor& x, const at::Tensor& prev, const at::Tensor& mix, const at::Tensor& lora,
+    at::Tensor& grad_out);
 
 }  // namespace drwkv

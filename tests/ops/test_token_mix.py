@@ -113,3 +113,23 @@ def test_fake_kernels_give_the_kernels_shapes(lora):
             torch.ops.drwkv.token_mix_backward.default(x, prev, mix, l, torch.empty(4, 3, 5))
     assert out.shape == (4, 3, 5, 7)
     assert [tuple(g.shape) for g in grads] == [(3, 5, 7), (3, 7), (4, 7), (4, 3, 5, 7) if lora else (0,)]
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_inplace_backward_is_the_backward_with_grad_lora_over_grad_out(dtype):
+    x, prev, mix, l = (t.detach() for t in inputs(B=3, T=40, C=16, n=5, dtype=dtype))
+    grad_out = torch.randn(5, 3, 40, 16, generator=torch.Generator().manual_seed(1), dtype=dtype)
+    want = torch.ops.drwkv.token_mix_backward.default(x, prev, mix, l, grad_out)
+    buffer = grad_out.clone()
+    got = torch.ops.drwkv.token_mix_backward_inplace.default(x, prev, mix, l, buffer)
+    assert all(torch.equal(a, b) for a, b in zip(got, want[:3])) and torch.equal(buffer, want[3])
+
+
+def test_inplace_backward_opcheck_and_refusals():
+    x, prev, mix, l = (t.detach() for t in inputs(dtype=torch.float32))
+    op = torch.ops.drwkv.token_mix_backward_inplace.default
+    torch.library.opcheck(op, (x, prev, mix, l, torch.randn(4, 3, 5, 7)))
+    with pytest.raises(RuntimeError, match=r"token_mix_backward_inplace: grad_out must be contiguous"):
+        op(x, prev, mix, l, torch.randn(4, 3, 7, 5).transpose(2, 3))
+    with pytest.raises(RuntimeError, match=r"token_mix_backward_inplace: grad_out must be \(n,B,T,C\)"):
+        op(x, prev, mix, l, torch.randn(4, 3, 5, 6))

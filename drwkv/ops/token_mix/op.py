@@ -6,6 +6,8 @@ computes all n at once from x (B,T,C) and ``prev`` (B,C), the token before x[:, 
 returns (n, B, T, C), ready for a batched matmul. Its C++ backward (csrc/token_mix/) makes one pass
 over the output gradient; the unfused autograd graph made several over (n,B,T,C) tensors, which at the
 training shapes cost more than the projections themselves. Under CPU autocast it runs in float32.
+``token_mix_backward_inplace`` is that backward with a lora, writing the lora gradient over a float32
+or float64 ``grad_out`` (drwkv.models.recomputed calls it, to hold one (n,B,T,C) tensor fewer).
 """
 from __future__ import annotations
 
@@ -43,6 +45,13 @@ def _backward_fake(x, prev, mix, lora, grad_out):
     return torch.empty_like(x), torch.empty_like(prev), torch.empty_like(mix), grad_lora
 
 
+@torch.library.register_fake("drwkv::token_mix_backward_inplace")
+def _backward_inplace_fake(x, prev, mix, lora, grad_out):
+    layout = _layout("token_mix_backward_inplace", x, prev, mix, lora)
+    check_contract("token_mix_backward_inplace", {**layout, "grad_out": (grad_out, layout["lora"][1])})
+    return torch.empty_like(x), torch.empty_like(prev), torch.empty_like(mix)
+
+
 def _setup_context(ctx, inputs, output):
     x, prev, mix, lora = inputs
     ctx.save_for_backward(x, prev, mix, *(() if lora is None else (lora,)))  # lora may be None
@@ -58,7 +67,7 @@ def _autograd_backward(ctx, grad_out):
 _forward = kernel("token_mix_forward")
 _backward = kernel("token_mix_backward")
 torch.library.register_autograd("drwkv::token_mix_forward", _autograd_backward, setup_context=_setup_context)
-register_float32_autocast("token_mix_forward", "token_mix_backward")
+register_float32_autocast("token_mix_forward", "token_mix_backward", "token_mix_backward_inplace")
 
 
 def token_mix(x: torch.Tensor, prev: torch.Tensor | None, mix: torch.Tensor,
