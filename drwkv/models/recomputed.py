@@ -78,8 +78,10 @@ class MixedProjections(torch.autograd.Function):
     goes to the bmm, or there is no bmm). Returns (slice 0 @ first or None, bmm or None).
 
     It saves the mix's inputs (x, prev, mix, lora), which the op's own backward needs anyway, and not the
-    (n, M, C) mix the matrix products would save: the backward recomputes it in one pass of the op.
-    Float32 and float64 on the CPU outside autocast only (``project_token_mix`` chooses).
+    (n, M, C) mix the matrix products would save: the backward recomputes it in one pass of the op, then
+    overwrites it with its gradient and that with the lora's, so it allocates one (n, M, C) block where
+    the plain composition's backward allocates two. Float32 and float64 on the CPU outside autocast
+    only (``project_token_mix`` chooses).
     """
 
     @staticmethod
@@ -96,26 +98,29 @@ class MixedProjections(torch.autograd.Function):
     def backward(ctx, grad_first, grad_rest):
         x, prev, mix, lora, first, rest = ctx.saved_tensors
         B, T, C = x.shape
-        split = 0 if first is None else 1
+        n, split = mix.shape[0], 0 if first is None else 1
         grad_w_first = grad_w_rest = None
         if ctx.needs_input_grad[4] or ctx.needs_input_grad[5]:
-            mixed = torch.ops.drwkv.token_mix_forward(x, prev, mix, lora).view(-1, B * T, C)
+            mixed = torch.ops.drwkv.token_mix_forward(x, prev, mix, lora).view(n, B * T, C)
             if first is not None and ctx.needs_input_grad[4]:
                 grad_w_first = _mm_weight_grad(mixed[0], first, grad_first)
             if rest is not None and ctx.needs_input_grad[5]:
                 grad_w_rest = mixed[split:].transpose(1, 2).bmm(grad_rest)
-            # Freed before the (n, M, C) gradient is allocated, which then reuses its memory: the mix,
-            # its gradient and the op's lora gradient are never all alive at once.
-            del mixed
+            grad_mixed = mixed  # the mix is not needed any more: its gradient overwrites it
+        else:
+            grad_mixed = x.new_empty((n, B * T, C))
         # The products are written into the gradient in place (out=): no second (n, M, C) temporary.
-        grad_mixed = x.new_empty((mix.shape[0], B * T, C))
         if first is not None:
             torch.mm(grad_first, first.t(), out=grad_mixed[0])
         if rest is not None:
             torch.bmm(grad_rest, rest.transpose(1, 2), out=grad_mixed[split:])
-        grad_x, grad_prev, grad_mix, grad_lora = torch.ops.drwkv.token_mix_backward(
-            x, prev, mix, lora, grad_mixed.view(-1, B, T, C))
-        return grad_x, grad_prev, grad_mix, grad_lora if lora is not None else None, grad_w_first, grad_w_rest
+        grad_mixed = grad_mixed.view(n, B, T, C)
+        if lora is None:
+            grad_x, grad_prev, grad_mix, _ = torch.ops.drwkv.token_mix_backward(x, prev, mix, None, grad_mixed)
+            return grad_x, grad_prev, grad_mix, None, grad_w_first, grad_w_rest
+        # The lora's gradient overwrites the mix's.
+        grad_x, grad_prev, grad_mix = torch.ops.drwkv.token_mix_backward_inplace(x, prev, mix, lora, grad_mixed)
+        return grad_x, grad_prev, grad_mix, grad_mixed, grad_w_first, grad_w_rest
 
 
 def project_token_mix(x, prev, mix, lora, first, rest):
