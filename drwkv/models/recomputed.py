@@ -72,10 +72,16 @@ def _mm_weight_grad(mat1: torch.Tensor, weight: torch.Tensor, grad: torch.Tensor
     return mat1.t().mm(grad)
 
 
+def _rest_product(mixed: torch.Tensor, split: int, rest: torch.Tensor) -> torch.Tensor:
+    """The slices ``split..`` of ``mixed`` (n, M, C) times ``rest``: one mm for a (C, E) weight, else a bmm."""
+    return mixed[split].mm(rest) if rest.dim() == 2 else torch.bmm(mixed[split:], rest)
+
+
 class MixedProjections(torch.autograd.Function):
     """``token_mix(x, prev, mix, lora)`` viewed as (n, M, C) with M = B*T, then its slice 0 times ``first``
-    (C, D) and its slices 1..n-1 times ``rest`` (n-1, C, E) in one bmm; either may be None (then slice 0
-    goes to the bmm, or there is no bmm). Returns (slice 0 @ first or None, bmm or None).
+    (C, D) and its slices 1..n-1 times ``rest``: (n-1, C, E) in one bmm, or (C, E) for a single remaining
+    slice, in one mm. Either may be None (then slice 0 goes to ``rest``, or nothing does); a weight may be
+    a transposed Linear weight. Returns (slice 0 @ first or None, the rest's product or None).
 
     It saves the mix's inputs (x, prev, mix, lora), which the op's own backward needs anyway, and not the
     (n, M, C) mix the matrix products would save: the backward recomputes it in one pass of the op, then
@@ -90,7 +96,7 @@ class MixedProjections(torch.autograd.Function):
         mixed = torch.ops.drwkv.token_mix_forward(x, prev, mix, lora).view(-1, B * T, C)
         split = 0 if first is None else 1
         out_first = None if first is None else mixed[0].mm(first)
-        out_rest = None if rest is None else torch.bmm(mixed[split:], rest)
+        out_rest = None if rest is None else _rest_product(mixed, split, rest)
         ctx.save_for_backward(x, prev, mix, lora, first, rest)
         return out_first, out_rest
 
@@ -104,7 +110,9 @@ class MixedProjections(torch.autograd.Function):
             mixed = torch.ops.drwkv.token_mix_forward(x, prev, mix, lora).view(n, B * T, C)
             if first is not None and ctx.needs_input_grad[4]:
                 grad_w_first = _mm_weight_grad(mixed[0], first, grad_first)
-            if rest is not None and ctx.needs_input_grad[5]:
+            if rest is not None and ctx.needs_input_grad[5] and rest.dim() == 2:
+                grad_w_rest = _mm_weight_grad(mixed[split], rest, grad_rest)
+            elif rest is not None and ctx.needs_input_grad[5]:
                 grad_w_rest = mixed[split:].transpose(1, 2).bmm(grad_rest)
             grad_mixed = mixed  # the mix is not needed any more: its gradient overwrites it
         else:
@@ -112,7 +120,9 @@ class MixedProjections(torch.autograd.Function):
         # The products are written into the gradient in place (out=): no second (n, M, C) temporary.
         if first is not None:
             torch.mm(grad_first, first.t(), out=grad_mixed[0])
-        if rest is not None:
+        if rest is not None and rest.dim() == 2:
+            torch.mm(grad_rest, rest.t(), out=grad_mixed[split])
+        elif rest is not None:
             torch.bmm(grad_rest, rest.transpose(1, 2), out=grad_mixed[split:])
         grad_mixed = grad_mixed.view(n, B, T, C)
         if lora is None:
@@ -132,8 +142,11 @@ def project_token_mix(x, prev, mix, lora, first, rest):
         return MixedProjections.apply(x, x.new_zeros(B, C) if prev is None else prev, mix, lora, first, rest)
     mixed = token_mix(x, prev, mix, lora).view(-1, B * T, C)
     if first is None:
-        return None, torch.bmm(mixed, rest)
+        return None, _rest_product(mixed, 0, rest)
     if rest is None:
         return mixed[0] @ first, None
+    if rest.dim() == 2:
+        xf, xr = mixed.unbind(0)
+        return xf @ first, xr @ rest
     xw, xs = FirstAndRest.apply(mixed)
     return xw @ first, torch.bmm(xs, rest)

@@ -82,15 +82,16 @@ def wkv_function(version: int, impl: str):
 # ----------------------------------------------------------------------------------------------------
 # Channel mix (v4, v5 and v6 compute the same function; v4 uses hidden 4C, v5/v6 3.5C)
 # ----------------------------------------------------------------------------------------------------
-def channel_mix_inputs(x, prev, mix, outputs: slice | None = None):
-    """The token-shift mixes of a channel mix at every position, or only at ``outputs``: the channel mix is
-    token-local, so a position needs nothing but its own input and the one before it."""
+def channel_mix_projections(x, prev, mix, outputs: slice | None, first, rest):
+    """``project_token_mix`` of a channel mix's token-shift mixes at every position, or only at
+    ``outputs``: the channel mix is token-local, so a position needs nothing but its own input and the one
+    before it. Returns the (M, ...) products, M = B*T or B*len(outputs)."""
     C = x.shape[-1]
     if outputs is None:
-        return token_mix(x, prev, mix)
+        return project_token_mix(x, prev, mix, None, first, rest)
     x_out, before = x[:, outputs], token_shift(x, prev)[:, outputs]
     # Each wanted position as a one-token sequence whose "previous token" is its real predecessor.
-    return token_mix(x_out.reshape(-1, 1, C), before.reshape(-1, C), mix)
+    return project_token_mix(x_out.reshape(-1, 1, C), before.reshape(-1, C), mix, None, first, rest)
 
 
 class ChannelMix(nn.Module):
@@ -106,10 +107,12 @@ class ChannelMix(nn.Module):
         self.receptance = nn.Linear(embed_dim, embed_dim, bias=False)
 
     def forward(self, x, prev, outputs: slice | None = None):
-        """Outputs at every position, or only at ``outputs`` (see ``channel_mix_inputs``)."""
+        """Outputs at every position, or only at ``outputs`` (see ``channel_mix_projections``)."""
         B, T, C = x.shape
-        xk, xr = channel_mix_inputs(x, prev, self.mix, outputs).view(2, -1, C).unbind(0)
-        out = torch.sigmoid(self.receptance(xr)) * ReluSquareLinear.apply(self.key(xk), self.value.weight)
+        # The key and receptance products of the two mixes, which are recomputed in backward, not saved.
+        key, receptance = channel_mix_projections(x, prev, self.mix, outputs, self.key.weight.t(),
+                                                  self.receptance.weight.t())
+        out = torch.sigmoid(receptance) * ReluSquareLinear.apply(key, self.value.weight)
         return out.view(B, -1, C), x[:, -1]
 
 

@@ -44,7 +44,7 @@ from torch import nn
 
 from drwkv.models.dropout import Dropout
 from drwkv.models.recomputed import ReluSquareLinear
-from drwkv.models.rwkv import (RWKVBackbone, StackedLinear, channel_mix_inputs, init_layer_index,
+from drwkv.models.rwkv import (RWKVBackbone, StackedLinear, channel_mix_projections, init_layer_index,
                                layer_ratios, wkv_function)
 from drwkv.ops.token_mix import token_mix
 
@@ -149,8 +149,8 @@ class ChannelMix7(nn.Module):
     def forward(self, x, prev, outputs: slice | None = None):
         """Outputs at every position, or only at ``outputs`` (the mix is token-local)."""
         B, T, C = x.shape
-        mixed = channel_mix_inputs(x, prev, self.mix, outputs)
-        out = ReluSquareLinear.apply(self.key(mixed.view(-1, C)), self.value.weight)
+        key = channel_mix_projections(x, prev, self.mix, outputs, self.key.weight.t(), None)[0]
+        out = ReluSquareLinear.apply(key, self.value.weight)
         return out.view(B, -1, C), x[:, -1]
 
 

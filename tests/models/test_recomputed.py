@@ -39,18 +39,21 @@ def _plain_projections(x, prev, mix, lora, first, rest):
     B, T, C = x.shape
     mixed = token_mix(x, prev, mix, lora).view(-1, B * T, C)
     split = 0 if first is None else 1
-    return (None if first is None else mixed[0] @ first, None if rest is None else torch.bmm(mixed[split:], rest))
+    rest_product = None if rest is None else mixed[split] @ rest if rest.dim() == 2 else torch.bmm(mixed[split:], rest)
+    return None if first is None else mixed[0] @ first, rest_product
 
 
 def _projection_inputs(gen, dtype, n, with_lora, first, rest, B=2, T=6, C=4):
     x, prev, mix = _leaves(gen, dtype, (B, T, C), (B, C), (n, C))
     lora = _leaves(gen, dtype, (n, B, T, C))[0] if with_lora else None
-    weights = [_leaves(gen, dtype, (C, 3))[0] if first else None,
-               _leaves(gen, dtype, (n - first, C, 5))[0] if rest else None]
+    rest_shape = (C, 5) if rest == "mm" else (n - first, C, 5)
+    weights = [_leaves(gen, dtype, (C, 3))[0] if first else None, _leaves(gen, dtype, rest_shape)[0] if rest else None]
     return [x, prev, mix, lora, *weights]
 
 
-LAYOUTS = [(5, True, True, True), (1, False, True, False), (4, False, False, True), (3, True, False, True)]
+# (n, lora, first, rest): v6's time mix, its first mix, a bmm over every slice, and a channel mix's two mms
+LAYOUTS = [(5, True, True, True), (1, False, True, False), (4, False, False, True), (3, True, False, True),
+           (2, False, True, "mm"), (1, True, False, "mm")]
 
 
 @pytest.mark.parametrize("n, with_lora, first, rest", LAYOUTS)
@@ -71,13 +74,13 @@ def test_mixed_projections_are_the_plain_composition_bit_for_bit(gen, n, with_lo
         assert torch.equal(a, b)
 
 
-def test_mixed_projections_take_a_transposed_weight_as_autograd_does(gen):
-    """A column-major first weight (a Linear's weight.t()) gets autograd's transposed product."""
-    x, prev, mix, w = _leaves(gen, torch.float32, (2, 30, 16), (2, 16), (1, 16), (8, 16))
-    fused = MixedProjections.apply(x, prev, mix, None, w.t(), None)[0]
-    plain = _plain_projections(x, prev, mix, None, w.t(), None)[0]
-    assert torch.equal(fused, plain)
-    for a, b in zip(_grads(fused, (x, prev, mix, w)), _grads(plain, (x, prev, mix, w))):
+def test_mixed_projections_take_transposed_weights_as_autograd_does(gen):
+    """Column-major weights (Linear weights' .t(), as a channel mix passes them) get autograd's products."""
+    x, prev, mix, wk, wr = _leaves(gen, torch.float32, (2, 30, 16), (2, 16), (2, 16), (24, 16), (16, 16))
+    fused = MixedProjections.apply(x, prev, mix, None, wk.t(), wr.t())
+    plain = _plain_projections(x, prev, mix, None, wk.t(), wr.t())
+    assert all(torch.equal(a, b) for a, b in zip(fused, plain))
+    for a, b in zip(_grads(fused, (x, prev, mix, wk, wr)), _grads(plain, (x, prev, mix, wk, wr))):
         assert torch.equal(a, b)
 
 
