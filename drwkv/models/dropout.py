@@ -50,10 +50,30 @@ class Dropout(nn.Dropout):
             return super().forward(x)
         # x times (0 or the scale rounded to x's dtype): nn.Dropout's numbers for the same mask, in one pass
         # (its bf16 path, too, multiplies by the bf16-rounded scale).
-        scale = 1.0 / (1.0 - p)
-        if x.dtype in (torch.float32, torch.float64):
-            dtype = np.float32 if x.dtype == torch.float32 else np.float64
-            factor = torch.from_numpy(_keep_words(x.numel(), p) * dtype(scale)).view(x.shape)
-        else:
-            factor = torch.where(keep_mask(x.shape, p), torch.tensor(scale, dtype=x.dtype), torch.tensor(0, dtype=x.dtype))
-        return x.mul_(factor) if self.inplace else x * factor
+        mask = keep_mask(x.shape, p)
+        if self.inplace:
+            return x.mul_(_factor(mask, p, x.dtype))
+        return MaskedScale.apply(x, mask, p)
+
+
+def _factor(mask: torch.Tensor, p: float, dtype: torch.dtype) -> torch.Tensor:
+    """0 where dropped, the scale 1 / (1 - p) rounded to ``dtype`` where kept."""
+    scale = torch.tensor(1.0 / (1.0 - p), dtype=dtype)
+    return torch.where(mask, scale, torch.zeros((), dtype=dtype))
+
+
+class MaskedScale(torch.autograd.Function):
+    """``x * factor`` that keeps the bool mask for the backward, not the float factor: a quarter of the
+    memory in float32 (an eighth in float64), which at long contexts is DT's largest saved tensor (its
+    attention weights' dropout); the gradient is ``grad * factor``, the same numbers."""
+
+    @staticmethod
+    def forward(ctx, x, mask, p):
+        ctx.save_for_backward(mask)
+        ctx.p = p
+        return x * _factor(mask, p, x.dtype)
+
+    @staticmethod
+    def backward(ctx, grad):
+        (mask,) = ctx.saved_tensors
+        return grad * _factor(mask, ctx.p, grad.dtype), None, None

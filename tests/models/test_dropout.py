@@ -228,3 +228,24 @@ def test_dt_with_dropout_under_bf16_autocast_matches_float32_with_the_same_masks
     (out32, g32), (out16, g16) = results["fp32"], results["bf16"]
     assert (out16 - out32).abs().max().item() <= 0.02
     assert ((g16 - g32).norm() / g32.norm()).item() <= 0.03
+
+
+def test_the_backward_keeps_a_bool_mask_and_gives_the_factors_gradient():
+    """The mask is saved as bools (a quarter of a float32 factor's memory) and the gradient is exactly
+    grad * factor, as autograd's x * factor would give."""
+    import torch
+
+    from drwkv.models.dropout import Dropout
+
+    drop = Dropout(0.3).train()
+    x = torch.randn(4, 50, 16, dtype=torch.float64, requires_grad=True)
+    saved = []
+    with torch.autograd.graph.saved_tensors_hooks(lambda t: saved.append(t) or t, lambda t: t):
+        torch.manual_seed(5)
+        y = drop(x)
+    assert [t.dtype for t in saved] == [torch.bool] and saved[0].shape == x.shape
+    factor = saved[0].to(torch.float64) * (1 / 0.7)  # 0, or the scale where kept
+    assert torch.equal(y, x.detach() * factor)
+    grad = torch.randn_like(y)
+    y.backward(grad)
+    assert torch.equal(x.grad, grad * factor)
