@@ -1,10 +1,11 @@
 """The T-maze grid's figure: success, time per update and training memory against the corridor length L.
 
-    python bench/tmaze_figure.py docs/results/tmaze            # writes docs/results/tmaze/tmaze.png
+    python bench/tmaze_figure.py docs/results/tmaze docs/results/tmaze-long   # writes docs/results/tmaze/tmaze.png
 
-One line per trial type (model, K = 20 or K = L, sampler), mean over the seeds done with their range as
-error bars; read from the grid's own files (drwkv.sweep.publish.grid_trials), so it can be redrawn at any
-point of the grid.
+One line per trial type (model, K = 20 or K = L, sampler, and the number of updates where a further grid
+runs the same type longer), mean over the seeds done with their range as error bars; read from the grids'
+own files (drwkv.sweep.publish.grid_trials), so it can be redrawn at any point. At L = 1000 the K = L
+trials train on batch 8, not 16, so their time and memory there are for half the batch.
 """
 from __future__ import annotations
 
@@ -35,13 +36,20 @@ def trial_type(t: Trial, length: int) -> str:
 
 def series(trials: list[Trial], metric: str) -> dict[str, list[tuple[int, float, float, float]]]:
     """type -> [(L, mean, min, max)] over the finished seeds."""
+    updates: dict[tuple[str, int], set] = {}
+    for t in trials:
+        length = parse_name(t.swept["dataset"])
+        updates.setdefault((trial_type(t, length), length), set()).add(t.swept["updates"])
     grouped: dict[tuple[str, int], list[float]] = {}
     for t in trials:
         value = t.metrics.get(metric) if t.done else None
         if value is None:
             continue
         length = parse_name(t.swept["dataset"])
-        grouped.setdefault((trial_type(t, length), length), []).append(float(value))
+        kind = trial_type(t, length)
+        if len(updates[(kind, length)]) > 1 and t.swept["updates"] != min(updates[(kind, length)]):
+            kind += f", {t.swept['updates']:,} updates"  # the same type run longer by another grid
+        grouped.setdefault((kind, length), []).append(float(value))
     out: dict[str, list] = {}
     for (kind, length), values in sorted(grouped.items(), key=lambda kv: kv[0][1]):
         out.setdefault(kind, []).append((length, statistics.fmean(values), min(values), max(values)))
@@ -80,16 +88,16 @@ def draw(trials: list[Trial], path: Path, title: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("grid", type=Path, help="the T-maze sweep's directory")
-    parser.add_argument("--out", type=Path, help="the PNG (default: GRID/tmaze.png)")
+    parser.add_argument("grids", type=Path, nargs="+", help="the T-maze sweeps' directories")
+    parser.add_argument("--out", type=Path, help="the PNG (default: the first grid's tmaze.png)")
     args = parser.parse_args(argv)
     try:
-        _, trials = grid_trials(args.grid)
+        trials = [t for grid in args.grids for t in grid_trials(grid)[1]]
     except ValueError as error:
         print(f"tmaze_figure: error: {error}", file=sys.stderr)
         return 2
     done = sum(t.done for t in trials)
-    path = args.out or args.grid / "tmaze.png"
+    path = args.out or args.grids[0] / "tmaze.png"
     draw(trials, path, f"T-maze: {done} of {len(trials)} trials done (mean over seeds, range as bars)")
     print(f"{path} ({done} of {len(trials)} trials)")
     return 0

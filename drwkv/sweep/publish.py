@@ -16,8 +16,8 @@ Tables:
 - a locomotion grid (only dataset and kind vary besides the seed): the headline is dataset x kind, the
   normalised score, beside the dataset's own normalised mean and the published figures (D4RL v2, another
   scale; see REFERENCES); the cells table has each score's per-seed values, in both evaluation modes.
-- any other train grid (the T-maze's): one row per cell, its varying settings, the success and score with
-  their per-seed values, the time per update and the training memory.
+- any other train grid (the T-maze's): one row per cell, its varying settings, the success (else the
+  score) with its per-seed values, the time per update and the training memory.
 """
 from __future__ import annotations
 
@@ -246,6 +246,8 @@ def varying_axes(trials: list[Trial]) -> list[str]:
 def train_cells(trials: list[Trial]) -> str:
     axes, seeds = varying_axes(trials), len({t.swept.get("seed") for t in trials})
     shown = [m for m in TRAIN_CELL_METRICS if any(values_of(trials, m[0]))]
+    if any(m[0] == "success_rate" for m in shown):  # a task with success: the score says less
+        shown = [m for m in shown if m[0] != "normalized_score"]
     lines = ["| " + " | ".join(axes) + " | n | " + " | ".join(label for _, label, _ in shown) + " |",
              "|" + "---|" * (len(axes) + 1 + len(shown))]
     for key in dict.fromkeys(tuple(t.swept.get(a) for a in axes) for t in trials):
