@@ -250,7 +250,11 @@ def train_cells(trials: list[Trial]) -> str:
         shown = [m for m in shown if m[0] != "normalized_score"]
     lines = ["| " + " | ".join(axes) + " | n | " + " | ".join(label for _, label, _ in shown) + " |",
              "|" + "---|" * (len(axes) + 1 + len(shown))]
-    for key in dict.fromkeys(tuple(t.swept.get(a) for a in axes) for t in trials):
+    keys = list(dict.fromkeys(tuple(t.swept.get(a) for a in axes) for t in trials))
+    if axes and axes[0] == "dataset":  # a further grid's rows beside the first grid's rows of their dataset
+        datasets = list(dict.fromkeys(k[0] for k in keys))
+        keys.sort(key=lambda k: datasets.index(k[0]))
+    for key in keys:
         chosen = select(trials, **dict(zip(axes, key)))
         cells = []
         for metric, _, digits in shown:
