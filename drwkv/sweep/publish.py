@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from drwkv.sweep.commands import Command, get_command
-from drwkv.sweep.spec import expand, saved_spec
+from drwkv.sweep.spec import expand, parse_spec
 
 # Published D4RL v2 normalised scores (mean over 3 seeds): the paper's Table (DT, DRWKV4, DRWKV5, DRWKV6;
 # 12-layer models, 10k updates, target 12,000) and CORL's DT (100k updates, per-environment targets).
@@ -63,16 +63,16 @@ class Trial:
     run_dir: Path | None = None
 
 
-def grid_trials(out: Path, command_name: str | None = None) -> tuple[Command, list[Trial]]:
-    """Every trial of the sweep in ``out``, finished or not, read from its files only."""
+def grid_trials(out: Path) -> tuple[Command, list[Trial]]:
+    """Every trial of the sweep in ``out``, finished or not, read from its files only (sweep.json's spec)."""
     out = out.expanduser().resolve()
     try:
         saved = json.loads((out / "sweep.json").read_text())
     except (FileNotFoundError, json.JSONDecodeError):
         raise ValueError(f"{out} holds no readable sweep.json: not a sweep's directory") from None
-    command = get_command(command_name or saved.get("command", "train"))
+    command = get_command(saved.get("command", "train"))
     trials = []
-    for trial in expand(saved_spec(out, command), command, out, threads=1):
+    for trial in expand(parse_spec(saved.get("spec"), command, out / "sweep.json"), command, out, threads=1):
         done = command.finished(trial.output_dir)
         settings = {**dataclasses.asdict(trial.config), **trial.swept}
         trials.append(Trial(settings, done, tuple(trial.swept), command.metrics(trial.output_dir) if done else {},
@@ -235,6 +235,7 @@ def locomotion_cells(trials: list[Trial]) -> str:
 # --- any other train grid: one row per cell ---------------------------------------------------------
 TRAIN_CELL_METRICS = (("success_rate", "success", 2), ("normalized_score", "score", 1),
                       ("ms_per_update", "ms / update", 0), ("train_rss_increase_mb", "training memory, MB", 0))
+PER_SEED_METRICS = ("success_rate", "normalized_score")
 
 
 def varying_axes(trials: list[Trial]) -> list[str]:
@@ -260,10 +261,10 @@ def train_cells(trials: list[Trial]) -> str:
         for metric, _, digits in shown:
             pairs = values_of(chosen, metric)
             values = [v for _, v in pairs]
-            per_seed_text = f" [{per_seed(pairs, digits)}]" if len(values) > 1 and metric in ("success_rate",
-                                                                                              "normalized_score") else ""
-            cells.append((mean_std(values, digits) if metric in ("success_rate", "normalized_score")
-                          else (f"{statistics.fmean(values):.{digits}f}" if values else "–")) + per_seed_text)
+            if metric in PER_SEED_METRICS:  # the scores with their seeds; the costs as plain means
+                cells.append(mean_std(values, digits) + (f" [{per_seed(pairs, digits)}]" if len(values) > 1 else ""))
+            else:
+                cells.append(f"{statistics.fmean(values):.{digits}f}" if values else "–")
         lines.append("| " + " | ".join(str(k) for k in key) + f" | {sum(t.done for t in chosen)} of {seeds} | "
                      + " | ".join(cells) + " |")
     lines.append("")

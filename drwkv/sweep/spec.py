@@ -124,18 +124,6 @@ def load_spec(text: str, command: Command) -> SweepSpec:
     return parse_spec(raw, command, path)
 
 
-def saved_spec(out: Path, command: Command) -> SweepSpec:
-    """The spec the sweep in ``out`` last ran (its sweep.json)."""
-    path = out / "sweep.json"
-    try:
-        saved = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{out} holds no sweep.json: not a sweep's directory") from None
-    except json.JSONDecodeError as error:
-        raise ValueError(f"{path} is not valid JSON: {error}") from None
-    return parse_spec(saved.get("spec"), command, path)
-
-
 def parse_spec(raw: Any, command: Command, path: Path) -> SweepSpec:
     """A spec from its JSON object (a spec file's, or the one sweep.json saved); errors name ``path``."""
     if not isinstance(raw, dict):
